@@ -1,0 +1,210 @@
+"""Host-side cost per generation: mutating genomes and compiling them into a Population.
+
+Genomes are first grown by ``generations`` rounds of the paper's mutations (p_node 0.03,
+p_link 0.3 per operon) so that they have the sizes seen in the paper's runs (tens of hidden
+nodes, a few hundred links); the base population is then tiled to each measured size.
+Timed, on one core, with several repeats (median and best reported):
+
+* ``mutate_population`` of every genome with topology mutations (conventional MBEANN), and
+  with SPLIT-MBEANN's half topology / half parameter-only mask;
+* ``compile_population`` of the children (numpy, host);
+* ``jax.device_put`` of the compiled population (to the default JAX device).
+
+Wall-clock and process CPU time are both recorded: on a shared machine the CPU time is the
+better measure of the code's own cost; the load average is recorded with the results.
+
+pyMBEANN's copy + mutate costs about 1.2 ms per genome on this machine (``peers.md``).
+
+Usage::
+
+    python benchmarks/host_ops.py            # 200 and 6000 genomes, writes results/host_ops.json
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from mbeann_jax.genome import Genome
+from mbeann_jax.mutation import MutationConfig, mutate_population
+from mbeann_jax.phenotype import compile_population
+
+RESULTS = Path(__file__).resolve().parent / "results" / "host_ops.json"
+PYMBEANN_MS_PER_GENOME = 1.2
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def grow_population(
+    size: int, generations: int, config: MutationConfig, seed: int, n_inputs: int, n_outputs: int
+) -> list[Genome]:
+    """``size`` genomes grown from the initial genome by ``generations`` rounds of mutation.
+
+    Args:
+      size: number of genomes.
+      generations: mutation rounds.
+      config: the mutation rules.
+      seed: generator seed.
+      n_inputs: inputs per genome.
+      n_outputs: outputs per genome.
+
+    Returns:
+      The grown genomes.
+    """
+    rng = np.random.default_rng(seed)
+    pop = [Genome.initial(n_inputs, n_outputs, rng) for _ in range(size)]
+    for _ in range(generations):
+        pop = mutate_population(pop, config, rng)
+    return pop
+
+
+def _timed(fn, repeats: int) -> tuple[list[float], list[float], Any]:
+    wall, cpu, out = [], [], None
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return wall, cpu, out
+
+
+def run(
+    population_sizes: tuple[int, ...] = (200, 6000),
+    generations: int = 150,
+    repeats: int = 5,
+    base_size: int = 200,
+    seed: int = 0,
+    n_inputs: int = 17,
+    n_outputs: int = 6,
+    out: str | os.PathLike | None = RESULTS,
+    verbose: bool = True,
+) -> dict[str, Any]:
+    """Measure mutation and compile throughput; print a table and write JSON.
+
+    Args:
+      population_sizes: numbers of genomes per measured generation.
+      generations: growth rounds before measuring (150 gives ~15 hidden nodes, ~230 links).
+      repeats: timed repeats per measurement (median and min reported).
+      base_size: number of distinct grown genomes (tiled to each population size).
+      seed: generator seed.
+      n_inputs: inputs (17 = HalfCheetah).
+      n_outputs: outputs (6 = HalfCheetah).
+      out: JSON path, or None to write nothing.
+      verbose: print the table.
+
+    Returns:
+      A dict with ``machine``, ``genomes`` (sizes) and ``rows`` (one per population size).
+    """
+    config = MutationConfig()
+    base = grow_population(
+        min(base_size, max(population_sizes)), generations, config, seed, n_inputs, n_outputs
+    )
+    sizes = {
+        "generations_grown": generations,
+        "mean_hidden": float(np.mean([g.n_hidden for g in base])),
+        "mean_links": float(np.mean([g.n_links for g in base])),
+        "mean_operons": float(np.mean([g.n_operons for g in base])),
+        "max_nodes": int(max(g.n_nodes for g in base)),
+    }
+    rows = []
+    rng = np.random.default_rng(seed + 1)
+    for size in population_sizes:
+        parents = [base[i % len(base)] for i in range(size)]
+        split = np.arange(size) < size // 2
+        wall_m, cpu_m, children = _timed(
+            lambda p=parents: mutate_population(p, config, rng, True), repeats
+        )
+        wall_s, _, _ = _timed(
+            lambda p=parents, m=split: mutate_population(p, config, rng, m), repeats
+        )
+        wall_c, cpu_c, pop = _timed(lambda c=children: compile_population(c), repeats)
+        wall_d, _, _ = _timed(lambda p=pop: jax.block_until_ready(jax.device_put(p)), repeats)
+        m, c = statistics.median(wall_m), statistics.median(wall_c)
+        rows.append(
+            {
+                "population": size,
+                "capacity": pop.capacity,
+                "mutate_s": m,
+                "mutate_s_min": min(wall_m),
+                "mutate_cpu_s": statistics.median(cpu_m),
+                "mutate_per_s": size / m,
+                "mutate_us_per_genome": 1e6 * m / size,
+                "mutate_split_s": statistics.median(wall_s),
+                "compile_s": c,
+                "compile_s_min": min(wall_c),
+                "compile_cpu_s": statistics.median(cpu_c),
+                "compile_s_per_genome": c / size,
+                "device_put_s": statistics.median(wall_d),
+                "total_s": m + c,
+                "speedup_vs_pymbeann_mutate": PYMBEANN_MS_PER_GENOME * 1e-3 * size / m,
+                "speedup_vs_pymbeann_mutate_cpu": (
+                    PYMBEANN_MS_PER_GENOME * 1e-3 * size / statistics.median(cpu_m)
+                ),
+            }
+        )
+    result = {
+        "benchmark": "host_ops",
+        "machine": {
+            "cpu": _cpu_model(),
+            "cores": os.cpu_count(),
+            "load_average": list(os.getloadavg()),
+            "python": sys.version.split()[0],
+            "numpy": np.__version__,
+            "jax": jax.__version__,
+            "jax_device": str(jax.devices()[0]),
+            "platform": platform.platform(),
+        },
+        "genomes": sizes,
+        "pymbeann_ms_per_genome": PYMBEANN_MS_PER_GENOME,
+        "repeats": repeats,
+        "rows": rows,
+    }
+    if verbose:
+        print(
+            f"genomes after {generations} generations: {sizes['mean_hidden']:.1f} hidden, "
+            f"{sizes['mean_links']:.0f} links, {sizes['mean_operons']:.1f} operons (mean), "
+            f"max {sizes['max_nodes']} nodes; load average {os.getloadavg()[0]:.2f}"
+        )
+        head = (
+            f"{'P':>6} {'N':>4} {'mutate s':>9} {'cpu s':>7} {'us/genome':>9} {'split s':>8} "
+            f"{'compile s':>9} {'cpu s':>7} {'us/genome':>9} {'put s':>7} {'total s':>8} "
+            f"{'x pyMBEANN':>10} {'(cpu)':>6}"
+        )
+        print(head)
+        print("-" * len(head))
+        for r in rows:
+            print(
+                f"{r['population']:>6} {r['capacity']:>4} {r['mutate_s']:>9.3f} "
+                f"{r['mutate_cpu_s']:>7.3f} {r['mutate_us_per_genome']:>9.1f} "
+                f"{r['mutate_split_s']:>8.3f} {r['compile_s']:>9.3f} {r['compile_cpu_s']:>7.3f} "
+                f"{1e6 * r['compile_s_per_genome']:>9.1f} "
+                f"{r['device_put_s']:>7.3f} {r['total_s']:>8.3f} "
+                f"{r['speedup_vs_pymbeann_mutate']:>10.1f} "
+                f"{r['speedup_vs_pymbeann_mutate_cpu']:>6.1f}"
+            )
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    run()

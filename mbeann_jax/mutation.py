@@ -1,0 +1,544 @@
+"""MBEANN mutations on :class:`~mbeann_jax.genome.Genome`: parameters, add-node, add-link.
+
+Every function takes an explicit ``numpy.random.Generator`` and returns a NEW genome (the
+input is never modified). :func:`mutate` applies, in order, parameter mutation, add-node and
+add-link (``topology=False`` skips the last two: SPLIT-MBEANN's parameter-only group).
+
+Random draws, in order, for one :func:`mutate` call (so a given seed gives given genomes,
+and a population mutated in one loop equals each genome mutated alone with the same stream):
+
+1. parameters: ``sa_one`` only: one normal for the step size; ``p_param > 0``: one normal
+   per parameter (links in order, then output and hidden biases in node order);
+   ``0 < p_param < 1`` only: then one uniform per parameter (same order) for the mask;
+2. add-node: one uniform per operon existing before the call (operon order), then for each
+   selected operon that has links, one uniform to pick the link;
+3. add-link: one uniform per operon existing after add-node, then for each selected operon
+   that has a free allowed pair, uniforms to pick the pair (rejection sampling over the
+   operon's allowed pairs, or a single uniform over the enumerated free pairs when fewer than
+   1/8 of them are free; either way the pick is uniform over the free pairs).
+
+Semantics (``/work/shared/reference/algorithm.md``):
+
+* parameter: ``w += s * N(0, 1)`` with probability ``p_param`` per weight and per bias (inputs
+  have none), then clipped to the bounds. ``s`` is ``step_size`` (``"fixed"``) or the genome's
+  own step size (``"sa_one"``), updated first as ``s <- clip(s * exp(tau * N), s_min, s_max)``
+  with ``tau = 1 / sqrt(n_params)``; ``n_params`` counts as pyMBEANN does: link ids ever issued
+  plus non-input node ids ever issued (``next_link_id + next_node_id - n_inputs``).
+* add-node, per operon with probability ``p_node``: pick one of its links uniformly, remove it,
+  add a hidden node (bias 0.5), a link ``new -> target`` with the old weight and a link
+  ``source -> new`` with weight 1.0 (ids in that order, as pyMBEANN). A split in operon 0 makes
+  a new operon of the node and its two links; elsewhere they join the operon. Operons without
+  links are skipped (pyMBEANN stops there; we continue). The operon created by this call is not
+  itself visited, so at most one operon is created per call.
+* add-link, per operon with probability ``p_link``: pick uniformly an allowed, not yet linked
+  (source, target) pair of the operon and add it with weight 0. Operon 0: input -> output and
+  output self-loops. Operon i >= 1 with hidden set H: (input | output | H) -> H and H -> output.
+* ``probability_mode="network"``: ``p' = max(floor, 1 - (1 - p) ** (1 / n_operons))`` with
+  floors 0.01 (add-node) and 0.1 (add-link); ``n_operons`` counts operon 0 and is taken at the
+  start of each of the two mutations.
+
+Host cost: whole-array numpy operations per genome (no per-link Python loop); add-link never
+builds a candidate table unless fewer than 1/8 of the operon's pairs are free. About 0.1 ms
+per genome on one core of the 2-core CI machine, against pyMBEANN's 1.2 ms
+(``benchmarks/host_ops.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from mbeann_jax.genome import ROLE_HIDDEN, Genome
+
+try:  # the clip ufunc without np.clip's Python-level dispatch (5x faster on small arrays)
+    from numpy._core.umath import clip as _clip
+except ImportError:  # pragma: no cover
+    _clip = np.clip
+
+NEW_NODE_BIAS = 0.5
+SPLIT_WEIGHT = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class MutationConfig:
+    """Mutation rules (the genes live in the genome, the rules here).
+
+    Attributes:
+      p_param: probability that each weight and each bias is perturbed.
+      step_size: fixed step size ``s`` (0.01 HalfCheetah, 0.005 Hopper/Walker2d).
+      p_node: add-node probability (per operon, or per network, see ``probability_mode``).
+      p_link: add-link probability.
+      probability_mode: ``"operon"`` (the paper) or ``"network"`` (pyMBEANN's MuJoCo example).
+      step_mode: ``"fixed"`` or ``"sa_one"`` (self-adaptive single step size).
+      sa_min: lower clip of the self-adaptive step size.
+      sa_max: upper clip of the self-adaptive step size.
+      weight_bounds: (low, high) clip of weights after every mutation.
+      bias_bounds: (low, high) clip of biases after every mutation.
+      network_node_floor: floor of the add-node probability in ``"network"`` mode.
+      network_link_floor: floor of the add-link probability in ``"network"`` mode.
+    """
+
+    p_param: float = 1.0
+    step_size: float = 0.01
+    p_node: float = 0.03
+    p_link: float = 0.3
+    probability_mode: str = "operon"
+    step_mode: str = "fixed"
+    sa_min: float = 0.001
+    sa_max: float = 0.1
+    weight_bounds: tuple[float, float] = (-1.0, 1.0)
+    bias_bounds: tuple[float, float] = (-1.0, 1.0)
+    network_node_floor: float = 0.01
+    network_link_floor: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("p_param", "p_node", "p_link", "network_node_floor", "network_link_floor"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
+                raise ValueError(
+                    f"MutationConfig.{name} must be a probability in [0, 1], got {v!r}"
+                )
+        if not (isinstance(self.step_size, int | float) and self.step_size >= 0.0):
+            raise ValueError(f"MutationConfig.step_size must be >= 0, got {self.step_size!r}")
+        if self.probability_mode not in ("operon", "network"):
+            raise ValueError(
+                f"MutationConfig.probability_mode must be 'operon' or 'network', "
+                f"got {self.probability_mode!r}"
+            )
+        if self.step_mode not in ("fixed", "sa_one"):
+            raise ValueError(
+                f"MutationConfig.step_mode must be 'fixed' or 'sa_one', got {self.step_mode!r}"
+            )
+        if not (0.0 < self.sa_min <= self.sa_max):
+            raise ValueError(
+                f"MutationConfig needs 0 < sa_min <= sa_max, got sa_min={self.sa_min!r}, "
+                f"sa_max={self.sa_max!r}"
+            )
+        for name in ("weight_bounds", "bias_bounds"):
+            b = tuple(getattr(self, name))
+            if len(b) != 2 or not b[0] < b[1]:
+                raise ValueError(f"MutationConfig.{name} must be (low, high) with low < high")
+            object.__setattr__(self, name, (float(b[0]), float(b[1])))
+        lo, hi = self.bias_bounds
+        if not lo <= NEW_NODE_BIAS <= hi:
+            raise ValueError(f"bias_bounds {self.bias_bounds} must contain the new-node bias 0.5")
+        lo, hi = self.weight_bounds
+        if not lo <= SPLIT_WEIGHT <= hi or not lo <= 0.0 <= hi:
+            raise ValueError(f"weight_bounds {self.weight_bounds} must contain 0 and 1")
+
+    def node_probability(self, n_operons: int) -> float:
+        """The add-node probability applied to each operon of a genome with ``n_operons``.
+
+        Args:
+          n_operons: number of operons, operon 0 included.
+
+        Returns:
+          ``p_node`` (``"operon"`` mode) or the network-normalised probability.
+        """
+        return _probability(self.p_node, n_operons, self.network_node_floor, self)
+
+    def link_probability(self, n_operons: int) -> float:
+        """The add-link probability applied to each operon of a genome with ``n_operons``.
+
+        Args:
+          n_operons: number of operons, operon 0 included.
+
+        Returns:
+          ``p_link`` (``"operon"`` mode) or the network-normalised probability.
+        """
+        return _probability(self.p_link, n_operons, self.network_link_floor, self)
+
+
+def _probability(p: float, n_operons: int, floor: float, config: MutationConfig) -> float:
+    if config.probability_mode == "operon":
+        return p
+    return max(floor, 1.0 - (1.0 - p) ** (1.0 / n_operons))
+
+
+# ---------------------------------------------------------------------- parameters
+
+
+def _child(genome: Genome) -> Genome:
+    """A copy of ``genome`` whose weight and bias arrays are still shared (to be replaced)."""
+    return Genome(
+        genome.n_inputs,
+        genome.n_outputs,
+        genome.node_id.copy(),
+        genome.node_role.copy(),
+        genome.node_operon.copy(),
+        genome.node_bias,
+        genome.link_id.copy(),
+        genome.link_src.copy(),
+        genome.link_dst.copy(),
+        genome.link_weight,
+        genome.link_operon.copy(),
+        genome.next_node_id,
+        genome.next_link_id,
+        genome.next_operon_id,
+        genome.step_size,
+    )
+
+
+def _mutate_parameters(g: Genome, config: MutationConfig, rng: np.random.Generator) -> None:
+    """Parameter mutation of ``g``; assigns NEW weight and bias arrays (never writes old ones)."""
+    n_in = g.n_inputs
+    n_links = g.link_weight.shape[0]
+    n_bias = g.node_bias.shape[0] - n_in
+    if config.step_mode == "sa_one":
+        tau = 1.0 / math.sqrt(g.next_link_id + g.next_node_id - n_in)
+        s = g.step_size * math.exp(tau * rng.standard_normal())
+        g.step_size = min(max(s, config.sa_min), config.sa_max)
+        s = g.step_size
+    else:
+        s = config.step_size
+    p = config.p_param
+    if p <= 0.0:
+        g.link_weight = g.link_weight.copy()
+        g.node_bias = g.node_bias.copy()
+        return
+    n = n_links + n_bias
+    delta = rng.normal(0.0, s, n)
+    if p < 1.0:
+        delta[rng.random(n) >= p] = 0.0
+    w = g.link_weight + delta[:n_links]
+    _clip(w, config.weight_bounds[0], config.weight_bounds[1], out=w)
+    g.link_weight = w
+    b = g.node_bias.copy()
+    bb = b[n_in:]
+    bb += delta[n_links:]
+    _clip(bb, config.bias_bounds[0], config.bias_bounds[1], out=bb)
+    g.node_bias = b
+
+
+def mutate_parameters(genome: Genome, config: MutationConfig, rng: np.random.Generator) -> Genome:
+    """Gaussian perturbation of every weight and bias (paper eq. 6), then clipping.
+
+    Args:
+      genome: the parent (not modified).
+      config: mutation rules (``p_param``, ``step_mode``, ``step_size``, bounds).
+      rng: random generator.
+
+    Returns:
+      The mutated copy; its topology equals the parent's.
+
+    Example:
+      >>> g = Genome.initial(3, 2, np.random.default_rng(0))
+      >>> child = mutate_parameters(g, MutationConfig(), np.random.default_rng(1))
+    """
+    g = _child(genome)
+    _mutate_parameters(g, config, rng)
+    return g
+
+
+# ---------------------------------------------------------------------- add-node
+
+
+def _add_node(g: Genome, config: MutationConfig, rng: np.random.Generator) -> None:
+    """Add-node on ``g``; replaces arrays (never writes into existing ones)."""
+    n_ops = g.next_operon_id
+    p = config.node_probability(n_ops)
+    u = rng.random(n_ops).tolist()
+    selected = [op for op in range(n_ops) if u[op] < p]
+    if not selected:
+        return
+    remove: list[int] = []
+    new_src: list[int] = []
+    new_dst: list[int] = []
+    new_w: list[float] = []
+    new_op: list[int] = []
+    node_op: list[int] = []
+    node_id = g.next_node_id
+    for op in selected:
+        links = (g.link_operon == op).nonzero()[0]
+        if links.size == 0:
+            continue  # pyMBEANN stops here ("break"); we continue with the next operon.
+        k = int(links[min(int(rng.random() * links.size), links.size - 1)])
+        remove.append(k)
+        if op == 0:
+            target_op = g.next_operon_id
+            g.next_operon_id += 1
+        else:
+            target_op = op
+        # New link ids in pyMBEANN's order: new -> target first, then source -> new.
+        new_src += [node_id, int(g.link_src[k])]
+        new_dst += [int(g.link_dst[k]), node_id]
+        new_w += [float(g.link_weight[k]), SPLIT_WEIGHT]
+        new_op += [target_op, target_op]
+        node_op.append(target_op)
+        node_id += 1
+    if not remove:
+        return
+    n_new = len(node_op)
+    keep = np.ones(g.link_id.shape[0], bool)
+    keep[remove] = False
+    new_ids = range(g.next_link_id, g.next_link_id + 2 * n_new)
+    g.link_id = np.concatenate((g.link_id[keep], new_ids), dtype=np.int64)
+    g.link_src = np.concatenate((g.link_src[keep], new_src), dtype=np.int64)
+    g.link_dst = np.concatenate((g.link_dst[keep], new_dst), dtype=np.int64)
+    g.link_weight = np.concatenate((g.link_weight[keep], new_w), dtype=np.float64)
+    g.link_operon = np.concatenate((g.link_operon[keep], new_op), dtype=np.int32)
+    g.next_link_id += 2 * n_new
+    g.node_id = np.concatenate(
+        (g.node_id, range(g.next_node_id, g.next_node_id + n_new)), dtype=np.int64
+    )
+    g.node_role = np.concatenate((g.node_role, [ROLE_HIDDEN] * n_new), dtype=np.int8)
+    g.node_operon = np.concatenate((g.node_operon, node_op), dtype=np.int32)
+    g.node_bias = np.concatenate((g.node_bias, [NEW_NODE_BIAS] * n_new), dtype=np.float64)
+    g.next_node_id += n_new
+
+
+def add_node(genome: Genome, config: MutationConfig, rng: np.random.Generator) -> Genome:
+    """Add-node mutation: per operon, maybe split one of its links with a new hidden node.
+
+    Args:
+      genome: the parent (not modified).
+      config: mutation rules (``p_node``, ``probability_mode``).
+      rng: random generator.
+
+    Returns:
+      The mutated copy.
+    """
+    g = genome.copy()
+    _add_node(g, config, rng)
+    return g
+
+
+# ---------------------------------------------------------------------- add-link
+#
+# The allowed pairs of an operon are numbered k = 0 .. n_allowed - 1 (no table is built):
+#   operon 0:       k < I*O: input k // O -> output I + k % O; then output self-loops.
+#   operon i >= 1:  hidden set H (h nodes, id order), sources S = (inputs, outputs, H):
+#                   k < (I+O+h)*h: S[k // h] -> H[k % h]; then H[k2 // O] -> output I + k2 % O.
+# Add-link samples k uniformly and rejects linked pairs (exactly uniform over the free pairs);
+# when fewer than 1/8 of the pairs are free it enumerates the free pairs instead.
+
+
+def _n_allowed(n_in: int, n_out: int, h: int) -> int:
+    if h == 0:
+        return n_in * n_out + n_out
+    return (n_in + n_out + h) * h + h * n_out
+
+
+def _pair(k: int, n_in: int, n_out: int, hidden: list[int]) -> tuple[int, int]:
+    """The k-th allowed pair of an operon (scalar version)."""
+    h = len(hidden)
+    if h == 0:
+        if k < n_in * n_out:
+            return k // n_out, n_in + k % n_out
+        o = n_in + k - n_in * n_out
+        return o, o
+    n_io = n_in + n_out
+    a = (n_io + h) * h
+    if k < a:
+        s = k // h
+        return (s if s < n_io else hidden[s - n_io]), hidden[k % h]
+    k -= a
+    return hidden[k // n_out], n_in + k % n_out
+
+
+def _pairs(n_in: int, n_out: int, hidden: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All allowed pairs of an operon, in k order (vector version of :func:`_pair`)."""
+    h = hidden.shape[0]
+    n_io = n_in + n_out
+    outputs = np.arange(n_in, n_io, dtype=np.int64)
+    if h == 0:
+        src = np.concatenate([np.repeat(np.arange(n_in, dtype=np.int64), n_out), outputs])
+        dst = np.concatenate([np.tile(outputs, n_in), outputs])
+        return src, dst
+    sources = np.concatenate([np.arange(n_io, dtype=np.int64), hidden])
+    src = np.concatenate([np.repeat(sources, h), np.repeat(hidden, n_out)])
+    dst = np.concatenate([np.tile(hidden, n_io + h), np.tile(outputs, h)])
+    return src, dst
+
+
+def allowed_pairs(genome: Genome, operon: int) -> tuple[np.ndarray, np.ndarray]:
+    """All allowed (source, target) pairs of one operon, linked or not.
+
+    Operon 0: input -> output and output self-loops. Operon ``i >= 1`` with hidden nodes H:
+    (input | output | H) -> H and H -> output (self-loops on H included).
+
+    Args:
+      genome: the genome.
+      operon: the operon id.
+
+    Returns:
+      ``(src, dst)`` int64 arrays of node ids.
+    """
+    if not 0 <= operon < genome.next_operon_id:
+        raise ValueError(f"operon {operon} does not exist (genome has {genome.n_operons})")
+    hidden = _operon_hidden(genome, operon)
+    return _pairs(genome.n_inputs, genome.n_outputs, hidden)
+
+
+def _operon_hidden(g: Genome, op: int) -> np.ndarray:
+    """Ids of the hidden nodes of operon ``op`` (ids are positions; inputs/outputs are in 0)."""
+    if op == 0:
+        return np.zeros(0, np.int64)
+    return (g.node_operon == op).nonzero()[0]
+
+
+_OPERON0_GRID: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _operon0_grid(n_in: int, n_out: int) -> np.ndarray:
+    """Allowed cells of operon 0's (I + O) x O grid (cell ``s * O + d - I``), flattened."""
+    grid = _OPERON0_GRID.get((n_in, n_out))
+    if grid is None:
+        grid = np.zeros((n_in + n_out, n_out), bool)
+        grid[:n_in] = True
+        grid[n_in + np.arange(n_out), np.arange(n_out)] = True
+        grid = grid.reshape(-1)
+        grid.flags.writeable = False
+        _OPERON0_GRID[(n_in, n_out)] = grid
+    return grid
+
+
+def _free_pairs(
+    g: Genome, op: int, hidden: np.ndarray, stride: int, keys: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The allowed, not yet linked (source, target) pairs of one operon, in pair-number order."""
+    n_in, n_out = g.n_inputs, g.n_outputs
+    if op == 0:
+        mine = g.link_operon == 0
+        taken = np.zeros((n_in + n_out) * n_out, bool)
+        taken[g.link_src[mine] * n_out + (g.link_dst[mine] - n_in)] = True
+        cells = (_operon0_grid(n_in, n_out) > taken).nonzero()[0]
+        return cells // n_out, n_in + cells % n_out
+    src, dst = _pairs(n_in, n_out, hidden)
+    free = ~np.isin(src * stride + dst, keys)
+    return src[free], dst[free]
+
+
+def _append(a: np.ndarray, values: list) -> np.ndarray:
+    """A new array: ``a`` followed by ``values`` (cheaper than np.concatenate for a few)."""
+    n = a.shape[0]
+    out = np.empty(n + len(values), a.dtype)
+    out[:n] = a
+    out[n:] = values
+    return out
+
+
+def _add_link(g: Genome, config: MutationConfig, rng: np.random.Generator) -> None:
+    """Add-link on ``g``; replaces arrays (never writes into existing ones)."""
+    n_ops = g.next_operon_id
+    p = config.link_probability(n_ops)
+    u = rng.random(n_ops).tolist()
+    selected = [op for op in range(n_ops) if u[op] < p]
+    if not selected:
+        return
+    n_in, n_out = g.n_inputs, g.n_outputs
+    stride = g.next_node_id
+    keys: np.ndarray | None = None
+    counts = np.bincount(g.link_operon, minlength=n_ops).tolist()
+    new_src: list[int] = []
+    new_dst: list[int] = []
+    new_op: list[int] = []
+    for op in selected:
+        hidden = _operon_hidden(g, op)
+        n_allowed = _n_allowed(n_in, n_out, hidden.shape[0])
+        n_free = n_allowed - counts[op]
+        if n_free <= 0:
+            continue
+        if keys is None:
+            keys = g.link_src * stride + g.link_dst
+        if 8 * n_free >= n_allowed:
+            hid = hidden.tolist()
+            while True:
+                k = min(int(rng.random() * n_allowed), n_allowed - 1)
+                s, d = _pair(k, n_in, n_out, hid)
+                if not np.count_nonzero(keys == s * stride + d):
+                    break
+        else:
+            src, dst = _free_pairs(g, op, hidden, stride, keys)
+            k = min(int(rng.random() * src.shape[0]), src.shape[0] - 1)
+            s, d = int(src[k]), int(dst[k])
+        new_src.append(s)
+        new_dst.append(d)
+        new_op.append(op)
+    if not new_src:
+        return
+    n_new = len(new_src)
+    g.link_id = _append(g.link_id, list(range(g.next_link_id, g.next_link_id + n_new)))
+    g.link_src = _append(g.link_src, new_src)
+    g.link_dst = _append(g.link_dst, new_dst)
+    g.link_weight = _append(g.link_weight, [0.0] * n_new)
+    g.link_operon = _append(g.link_operon, new_op)
+    g.next_link_id += n_new
+
+
+def add_link(genome: Genome, config: MutationConfig, rng: np.random.Generator) -> Genome:
+    """Add-link mutation: per operon, maybe add one allowed, not yet linked pair (weight 0).
+
+    Args:
+      genome: the parent (not modified).
+      config: mutation rules (``p_link``, ``probability_mode``).
+      rng: random generator.
+
+    Returns:
+      The mutated copy (equal to the parent if no operon was selected or none had a free pair).
+    """
+    g = genome.copy()
+    _add_link(g, config, rng)
+    return g
+
+
+# ---------------------------------------------------------------------- all together
+
+
+def mutate(
+    genome: Genome, config: MutationConfig, rng: np.random.Generator, topology: bool = True
+) -> Genome:
+    """Mutate a copy of ``genome``: parameters, then add-node, then add-link.
+
+    Args:
+      genome: the parent (never modified).
+      config: mutation rules.
+      rng: random generator (draw order documented in the module docstring).
+      topology: False applies parameter mutation only (SPLIT-MBEANN's parameter group).
+
+    Returns:
+      The child genome.
+
+    Example:
+      >>> rng = np.random.default_rng(0)
+      >>> child = mutate(Genome.initial(17, 6, rng), MutationConfig(), rng)
+    """
+    g = _child(genome)
+    _mutate_parameters(g, config, rng)
+    if topology:
+        _add_node(g, config, rng)
+        _add_link(g, config, rng)
+    return g
+
+
+def mutate_population(
+    genomes: Sequence[Genome],
+    config: MutationConfig,
+    rng: np.random.Generator,
+    topology: bool | Sequence[bool] | np.ndarray = True,
+) -> list[Genome]:
+    """Mutate each genome in turn with the same generator.
+
+    Equivalent to ``[mutate(g, config, rng, t) for g, t in zip(genomes, topology)]``: the
+    result for genome ``i`` depends only on the generator's state when its turn comes.
+
+    Args:
+      genomes: parents (not modified).
+      config: mutation rules.
+      rng: random generator, consumed genome by genome.
+      topology: one bool for all, or one per genome (SPLIT-MBEANN's topology group mask).
+
+    Returns:
+      The children, in order.
+    """
+    n = len(genomes)
+    if isinstance(topology, bool | np.bool_):
+        mask = [bool(topology)] * n
+    else:
+        mask = [bool(t) for t in np.asarray(topology).reshape(-1)]
+        if len(mask) != n:
+            raise ValueError(f"topology mask has {len(mask)} entries for {n} genomes")
+    return [mutate(g, config, rng, t) for g, t in zip(genomes, mask, strict=True)]
