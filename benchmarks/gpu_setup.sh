@@ -6,4 +6,4 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
   --target /tmp/site .whl/*.whl .whl/extra/*.whl || return 1 2>/dev/null || exit 1
 export PYTHONPATH=/tmp/site:$PWD
 export JAX_DEFAULT_MATMUL_PRECISION=highest
-export MUJOCO_GL=egl
+export MUJOCO_GL=disable  # nothing here renders; egl needs carried GL libraries (device README)

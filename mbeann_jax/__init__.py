@@ -2,9 +2,38 @@
 
 Host side (genomes, mutation, selection) is numpy; device side (compiled populations, network
 step, rollouts) is pure JAX. See ``docs/architecture.md``.
+
+Example:
+    >>> from mbeann_jax import presets, run
+    >>> cfg = presets.paper("HalfCheetah-v5", "split-mbeann", population=20, generations=5)
+    >>> history = run(cfg, trials=2, seed=0, out="runs/quickstart")  # doctest: +SKIP
+
+The run loop and presets are imported lazily, so ``from mbeann_jax import Genome`` does not
+import JAX.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from mbeann_jax.genome import Genome
 
-__all__ = ["Genome"]
+__all__ = ["Config", "Genome", "History", "presets", "resume", "run"]
 __version__ = "0.1.0"
+
+_LAZY = {
+    "Config": ("mbeann_jax.config", "Config"),
+    "History": ("mbeann_jax.evolution", "History"),
+    "resume": ("mbeann_jax.evolution", "resume"),
+    "run": ("mbeann_jax.evolution", "run"),
+    "presets": ("mbeann_jax.presets", None),
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module 'mbeann_jax' has no attribute {name!r}")
+    module, attr = _LAZY[name]
+    value = importlib.import_module(module)
+    return value if attr is None else getattr(value, attr)

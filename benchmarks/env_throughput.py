@@ -1,0 +1,286 @@
+"""Environment throughput: MJX batched rollouts beside Gymnasium and native MuJoCo.
+
+For each task, solver setting and batch size it compiles one batched rollout
+(`vmap(env.step)` inside `lax.scan`, open-loop sinusoidal actions, no policy cost), times the
+compile separately, then times `repeats` runs after a warm-up (`block_until_ready`), and
+reports env-steps/s. Beside it, on the same machine: `gymnasium.make(task)` stepped in one
+process (the per-core baseline) and native MuJoCo in float64 (`envs.native.NativeBatchEnv`
+on `mujoco.batch.Batch`, one thread per core unless told otherwise).
+
+Episodes are not reset inside the rollout: Hopper and Walker2d keep stepping after a fall,
+which costs the same physics. Results go to `benchmarks/results/env_throughput_<device>.json`.
+
+Example (CPU here, then on the GPU):
+    python benchmarks/env_throughput.py --batch-sizes 16,64 --steps 100
+    python benchmarks/env_throughput.py --batch-sizes 1024,4096,16384,65536 --steps 1000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TASKS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
+
+
+def machine_info() -> dict[str, Any]:
+    """Return the device, CPU and library versions this benchmark runs with."""
+    import gymnasium
+    import jax
+    import mujoco
+    from mujoco import mjx
+
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    device = jax.devices()[0]
+    return {
+        "platform": device.platform,
+        "device_kind": device.device_kind,
+        "device_count": jax.device_count(),
+        "cpu": cpu,
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "mujoco_mjx": getattr(mjx, "__version__", None) or _dist_version("mujoco-mjx"),
+        "gymnasium": gymnasium.__version__,
+        "jax_enable_x64": bool(jax.config.read("jax_enable_x64")),
+        "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+    }
+
+
+def _dist_version(name: str) -> str | None:
+    from importlib import metadata
+
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def mjx_throughput(
+    task: str, batch: int, solver: tuple[int, int], steps: int, repeats: int, precision: str
+) -> dict[str, Any]:
+    """Compile and time one batched MJX rollout.
+
+    Args:
+        task: task name.
+        batch: number of environments stepped together.
+        solver: `(solver_iterations, ls_iterations)`.
+        steps: environment steps per rollout.
+        repeats: timed runs (after one warm-up run).
+        precision: "float32" or "float64".
+
+    Returns:
+        {"compile_s", "run_s" (best of the repeats), "env_steps_per_s", ...}.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+
+    env = envs.make(task, solver_iterations=solver[0], ls_iterations=solver[1], precision=precision)
+    nu = env.action_size
+    phase = jnp.arange(nu) * 1.3
+
+    def rollout(states: Any) -> tuple[Any, jax.Array]:
+        def body(s: Any, t: jax.Array) -> tuple[Any, jax.Array]:
+            action = jnp.broadcast_to(0.5 * jnp.sin(0.2 * t + phase), (batch, nu))
+            s = jax.vmap(env.step)(s, action)
+            return s, s.reward
+
+        states, rewards = jax.lax.scan(body, states, jnp.arange(steps, dtype=jnp.float32))
+        return states, rewards.sum(0)
+
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    t0 = time.perf_counter()
+    reset = jax.jit(jax.vmap(env.reset)).lower(keys).compile()
+    reset_compile = time.perf_counter() - t0
+    states = reset(keys)
+    t0 = time.perf_counter()
+    run = jax.jit(rollout).lower(states).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(run(states))  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(run(states))
+        times.append(time.perf_counter() - t0)
+    best = min(times)
+    return {
+        "backend": "mjx",
+        "task": task,
+        "batch": batch,
+        "solver_iterations": solver[0],
+        "ls_iterations": solver[1],
+        "precision": precision,
+        "steps": steps,
+        "reset_compile_s": reset_compile,
+        "compile_s": compile_s,
+        "run_s": best,
+        "run_s_all": times,
+        "env_steps_per_s": batch * steps / best,
+        "finite": bool(np.isfinite(np.asarray(out[1])).all()),
+    }
+
+
+def gym_throughput(task: str, steps: int) -> dict[str, Any]:
+    """Time `gymnasium.make(task)` stepped in this process (resets on termination included)."""
+    import gymnasium as gym
+
+    env = gym.make(task)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, env.action_space.shape[0]))
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    seconds = time.perf_counter() - t0
+    return {
+        "backend": "gymnasium",
+        "task": task,
+        "batch": 1,
+        "steps": steps,
+        "run_s": seconds,
+        "env_steps_per_s": steps / seconds,
+    }
+
+
+def native_throughput(task: str, batch: int, steps: int, threads: int) -> dict[str, Any]:
+    """Time the native MuJoCo batch (`envs.native.NativeBatchEnv`, float64) on `threads`."""
+    from envs.native import NativeBatchEnv
+
+    env = NativeBatchEnv(task, nsim=batch, threads=threads)
+    env.reset(np.arange(batch))
+    nu = env.action_size
+    phase = np.arange(nu) * 1.3
+    t0 = time.perf_counter()
+    for t in range(steps):
+        env.step(np.broadcast_to(0.5 * np.sin(0.2 * t + phase), (batch, nu)))
+    seconds = time.perf_counter() - t0
+    return {
+        "backend": "native",
+        "task": task,
+        "batch": batch,
+        "threads": threads,
+        "precision": "float64",
+        "steps": steps,
+        "run_s": seconds,
+        "env_steps_per_s": batch * steps / seconds,
+    }
+
+
+def run(
+    tasks: tuple[str, ...] = TASKS,
+    batch_sizes: tuple[int, ...] = (16, 64),
+    solvers: tuple[tuple[int, int], ...] = ((4, 8), (100, 50)),
+    steps: int = 100,
+    repeats: int = 3,
+    precision: str = "float32",
+    gym_steps: int = 5000,
+    native_steps: int = 200,
+    native_batch: int = 64,
+    native_threads: int | None = None,
+    out: str | Path | None = "default",
+) -> dict[str, Any]:
+    """Run the benchmark and return (and optionally write) its results.
+
+    Args:
+        tasks: task names.
+        batch_sizes: MJX batch sizes.
+        solvers: `(solver_iterations, ls_iterations)` settings.
+        steps: environment steps per MJX rollout.
+        repeats: timed MJX runs per configuration.
+        precision: MJX precision.
+        gym_steps: Gymnasium steps per task (0 skips it).
+        native_steps: native steps per task (0 skips it).
+        native_batch: native batch size.
+        native_threads: native threads (default: all cores).
+        out: JSON path, "default" for `results/env_throughput_<device>.json`, None for none.
+
+    Returns:
+        {"machine": ..., "results": [one dict per measurement]}.
+    """
+    info = machine_info()
+    threads = native_threads or os.cpu_count() or 1
+    results: list[dict[str, Any]] = []
+    for task in tasks:
+        for solver in solvers:
+            for batch in batch_sizes:
+                results.append(mjx_throughput(task, batch, solver, steps, repeats, precision))
+                _print_row(results[-1])
+        if gym_steps:
+            results.append(gym_throughput(task, gym_steps))
+            _print_row(results[-1])
+        if native_steps:
+            results.append(native_throughput(task, native_batch, native_steps, threads))
+            _print_row(results[-1])
+    report = {"machine": info, "results": results}
+    if out is not None:
+        path = RESULTS / f"env_throughput_{info['platform']}.json" if out == "default" else out
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(report, indent=2))
+    return report
+
+
+def _print_row(r: dict[str, Any]) -> None:
+    solver = f"{r['solver_iterations']}/{r['ls_iterations']}" if "solver_iterations" in r else "-"
+    compile_s = f"{r['compile_s']:.1f}" if "compile_s" in r else "-"
+    print(
+        f"{r['task']:15s} {r['backend']:9s} solver {solver:6s} batch {r['batch']:6d} "
+        f"compile {compile_s:>6s}s  {r['env_steps_per_s']:12,.0f} env-steps/s",
+        flush=True,
+    )
+
+
+def main() -> None:
+    """Command line: see the module docstring."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tasks", default=",".join(TASKS))
+    p.add_argument("--batch-sizes", default="16,64")
+    p.add_argument("--solvers", default="4/8,100/50", help="iterations/ls_iterations,...")
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--precision", default="float32", choices=("float32", "float64"))
+    p.add_argument("--gym-steps", type=int, default=5000)
+    p.add_argument("--native-steps", type=int, default=200)
+    p.add_argument("--native-batch", type=int, default=64)
+    p.add_argument("--native-threads", type=int, default=None)
+    p.add_argument("--out", default="default")
+    a = p.parse_args()
+    if a.precision == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    run(
+        tasks=tuple(a.tasks.split(",")),
+        batch_sizes=tuple(int(b) for b in a.batch_sizes.split(",")),
+        solvers=tuple(tuple(int(x) for x in s.split("/")) for s in a.solvers.split(",")),
+        steps=a.steps,
+        repeats=a.repeats,
+        precision=a.precision,
+        gym_steps=a.gym_steps,
+        native_steps=a.native_steps,
+        native_batch=a.native_batch,
+        native_threads=a.native_threads,
+        out=a.out,
+    )
+
+
+if __name__ == "__main__":
+    main()

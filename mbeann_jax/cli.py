@@ -1,0 +1,320 @@
+"""The ``mbeann-jax`` command line: run, resume and evaluate experiments.
+
+Examples::
+
+    mbeann-jax run --task HalfCheetah-v5 --algorithm split-mbeann --trials 2 \\
+        --population 20 --generations 5 --episode-steps 200 --out runs/quickstart
+    mbeann-jax resume runs/quickstart
+    mbeann-jax evaluate runs/quickstart --episodes 10
+    mbeann-jax experiment --task HalfCheetah-v5 --trials 30 --out runs/halfcheetah
+    mbeann-jax report runs/halfcheetah
+
+``run`` starts from the paper's preset of the task and algorithm (``presets.paper``); every
+option given overrides one setting. ``evaluate`` replays the best champion in Gymnasium (CPU
+MuJoCo, numpy network), in the native MuJoCo backend (the exact re-check: Gymnasium's physics,
+batched over all cores) and in MJX, and prints the mean returns. ``experiment`` runs several
+algorithms (and the ``openai-es`` baseline) on one task, resumably; ``report`` draws the
+paper's figures and Mann-Whitney U tables of run directories.
+
+The command line turns on JAX's persistent compilation cache (``$MBEANN_JAX_CACHE_DIR``,
+default ``~/.cache/mbeann_jax/xla``; set it to ``off`` to disable), so that ``resume`` and
+``evaluate`` reuse the programs ``run`` compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mbeann_jax.config import ALGORITHMS, BACKENDS
+
+# (option, config field, type, help)
+_OVERRIDES: tuple[tuple[str, str, type, str], ...] = (
+    ("--population", "population", int, "individuals per trial"),
+    ("--generations", "generations", int, "generations"),
+    ("--episode-steps", "episode_steps", int, "episode length limit"),
+    ("--split-ratio", "split_ratio", float, "SPLIT: share of the topology group"),
+    ("--p-param", "p_param", float, "parameter mutation probability"),
+    ("--step-size", "step_size", float, "parameter mutation step size"),
+    ("--p-node", "p_node", float, "add-node probability"),
+    ("--p-link", "p_link", float, "add-link probability"),
+    ("--probability-mode", "probability_mode", str, "'operon' or 'network'"),
+    ("--step-mode", "step_mode", str, "'fixed' or 'sa_one'"),
+    ("--tournament-size", "tournament_size", int, "tournament size (default population/10)"),
+    ("--elitism", "elitism", int, "elites copied unchanged"),
+    ("--calc-obstat-prob", "calc_obstat_prob", float, "probability of recording an episode"),
+    ("--obs-clip", "obs_clip", float, "clip of the normalized inputs"),
+    ("--solver-iterations", "solver_iterations", int, "physics solver iterations"),
+    ("--ls-iterations", "ls_iterations", int, "physics line-search iterations"),
+    ("--chunk-steps", "chunk_steps", int, "steps per scan chunk of the evaluator"),
+    ("--threads", "threads", int, "native backend: simulation threads (default all cores)"),
+    ("--devices", "devices", int, "MJX backend: shard evaluation over this many devices"),
+    ("--checkpoint-every", "checkpoint_every", int, "checkpoint every N generations"),
+    ("--keep-checkpoints", "keep_checkpoints", int, "checkpoints kept"),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser.
+
+    Returns:
+        The parser with the ``run``, ``resume`` and ``evaluate`` sub-commands.
+    """
+    parser = argparse.ArgumentParser(
+        prog="mbeann-jax", description="MBEANN-family neuroevolution on MJX locomotion tasks."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="start a run")
+    p.add_argument("--task", required=True, help="e.g. HalfCheetah-v5, Hopper-v5, PointReach-v0")
+    p.add_argument("--algorithm", required=True, choices=ALGORITHMS)
+    p.add_argument("--trials", type=int, default=1, help="independent trials (batched)")
+    p.add_argument("--seed", type=int, default=0, help="run seed; trial k uses seed + k")
+    p.add_argument("--out", default=None, help="run directory (default runs/<task>-<algorithm>)")
+    p.add_argument("--backend", choices=BACKENDS, default=None, help="physics backend")
+    for flag, _, typ, hlp in _OVERRIDES:
+        p.add_argument(flag, type=typ, default=None, help=hlp)
+    norm = p.add_mutually_exclusive_group()
+    norm.add_argument("--normalize", dest="normalize", action="store_true", default=None)
+    norm.add_argument("--no-normalize", dest="normalize", action="store_false")
+    p.add_argument("--no-generation-champions", action="store_true", help="only best-ever files")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("resume", help="continue a run from its latest checkpoint")
+    p.add_argument("run_dir")
+    p.add_argument("--no-progress", action="store_true")
+
+    p = sub.add_parser("evaluate", help="replay the best champion in Gymnasium and MJX")
+    p.add_argument("run_dir")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--trial", type=int, default=None, help="one trial's champion (default best)")
+    p.add_argument("--seed", type=int, default=0, help="first reset seed")
+    p.add_argument("--max-steps", type=int, default=None, help="default: the run's episode length")
+    p.add_argument("--no-gymnasium", action="store_true")
+    p.add_argument("--no-native", action="store_true", help="skip the native MuJoCo re-check")
+    p.add_argument("--no-mjx", action="store_true")
+    p = sub.add_parser("experiment", help="run several algorithms on one task (resumable)")
+    p.add_argument("--task", required=True, help="e.g. HalfCheetah-v5, Hopper-v5, PointReach-v0")
+    p.add_argument(
+        "--algorithms",
+        default=",".join(ALGORITHMS),
+        help="comma-separated (default: the paper's four; add openai-es for the ES baseline)",
+    )
+    p.add_argument("--trials", type=int, default=30, help="independent trials per algorithm")
+    p.add_argument("--seed", type=int, default=0, help="seed shared by the algorithms")
+    p.add_argument("--out", default=None, help="experiment directory (default runs/<task>)")
+    p.add_argument("--backend", choices=BACKENDS, default=None, help="physics backend")
+    for flag, _, typ, hlp in _OVERRIDES:
+        p.add_argument(flag, type=typ, default=None, help=hlp)
+    p.add_argument(
+        "--stop-after", type=int, default=None, help="at most N generations per algorithm now"
+    )
+    p.add_argument("--no-generation-champions", action="store_true", help="only best-ever files")
+    p.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("report", help="the paper's figures and Mann-Whitney U tables of runs")
+    p.add_argument("run_dirs", nargs="+", help="run directories or experiment directories")
+    p.add_argument("--out", default=None, help="output directory (default <first>/report)")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level")
+    return parser
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from mbeann_jax import presets
+    from mbeann_jax.evolution import run
+
+    overrides = {field: getattr(args, field) for _, field, _, _ in _OVERRIDES}
+    overrides["normalize"] = args.normalize
+    overrides["backend"] = args.backend
+    if args.no_generation_champions:
+        overrides["save_generation_champions"] = False
+    config = presets.paper(args.task, args.algorithm, **overrides)
+    out = args.out or f"runs/{args.task}-{args.algorithm}"
+    history = run(
+        config, trials=args.trials, seed=args.seed, out=out, progress=not args.no_progress
+    )
+    _summary(history, out)
+    return 0
+
+
+def _summary(history, out: str) -> None:
+    for k in history.trials:
+        best = history.column("best_ever", k)
+        print(f"trial {k}: best fitness {best[-1]:.3f} after {len(best)} generations")
+    print(f"results in {out}")
+
+
+def _cmd_resume(args: argparse.Namespace) -> int:
+    from mbeann_jax.evolution import resume
+
+    history = resume(args.run_dir, progress=not args.no_progress)
+    _summary(history, args.run_dir)
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from mbeann_jax import replay
+    from mbeann_jax.config import PAPER_TASKS
+    from mbeann_jax.evolution import read_run_config
+
+    config, trials, _ = read_run_config(args.run_dir)
+    champion = replay.load_best_champion(args.run_dir, args.trial)
+    steps = args.max_steps or config.episode_steps
+    print(
+        f"champion {champion['path']}: trial {champion['trial']}, generation "
+        f"{champion['generation']}, fitness {champion['fitness']}"
+    )
+    if not args.no_gymnasium:
+        if config.task in PAPER_TASKS:
+            r = replay.gymnasium_returns(champion, args.episodes, steps, args.seed)
+            print(f"gymnasium mean return over {args.episodes} episodes: {np.mean(r):.3f}")
+        else:
+            print(f"gymnasium: {config.task} has no Gymnasium counterpart (skipped)")
+    if not args.no_native and config.task in PAPER_TASKS:
+        from mbeann_jax.native_evaluation import replay_native
+
+        res = replay_native(
+            champion["genome"],
+            champion.get("normalizer"),
+            config.task,
+            args.episodes,
+            args.seed,
+            max_steps=steps,
+            threads=config.threads,
+            obs_clip=champion.get("obs_clip") or config.obs_clip,
+            **config.env_kwargs(),
+        )
+        print(
+            f"native mujoco (exact Gymnasium physics) mean return over {args.episodes} "
+            f"episodes: {np.mean(res.returns):.3f}"
+        )
+    if not args.no_mjx:
+        # The run's batch and the champion's capacity: the same program as during the run, so
+        # the persistent compilation cache can serve it.
+        capacity = _champion_capacity(args.run_dir, champion)
+        r = replay.mjx_returns(
+            champion,
+            config,
+            args.episodes,
+            steps,
+            args.seed,
+            batch=trials * config.population,
+            capacity=capacity,
+        )
+        m = float(np.nanmean(r)) if np.any(np.isfinite(r)) else math.nan
+        print(f"mjx mean return over {args.episodes} episodes: {m:.3f}")
+    return 0
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from mbeann_jax.experiment import experiment
+    from mbeann_jax.report import report
+
+    overrides = {field: getattr(args, field) for _, field, _, _ in _OVERRIDES}
+    overrides["backend"] = args.backend
+    if args.no_generation_champions:
+        overrides["save_generation_champions"] = False
+    out = args.out or f"runs/{args.task}"
+    result = experiment(
+        args.task,
+        args.algorithms,
+        trials=args.trials,
+        out=out,
+        seed=args.seed,
+        progress=not args.no_progress,
+        stop_after=args.stop_after,
+        **overrides,
+    )
+    for alg, action in result.actions.items():
+        print(f"{alg}: {action}, {result.status[alg]} ({result.run_dirs[alg]})")
+    if not result.complete:
+        print("experiment incomplete: run the same command again to resume it")
+    elif not args.no_report:
+        rep = report([result.out], result.out / "report")
+        print(f"report in {rep.markdown_path}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from mbeann_jax.report import report
+
+    out = args.out or str(Path(args.run_dirs[0]) / "report")
+    rep = report(args.run_dirs, out, alpha=args.alpha)
+    for task, table in rep.tables.items():
+        n_sig = 0 if table is None else sum(r.significant for r in table.rows)
+        print(f"{task}: {len(rep.final[task])} algorithm(s), {n_sig} significant pair(s)")
+    print(f"report in {rep.markdown_path}")
+    return 0
+
+
+def _champion_capacity(run_dir: str, champion: dict) -> int | None:
+    import csv
+
+    try:
+        with open(os.path.join(run_dir, "history.csv")) as f:
+            for row in csv.DictReader(f):
+                if int(row["generation"]) == champion["generation"]:
+                    return int(row["capacity"])
+    except (OSError, KeyError, ValueError):
+        pass
+    return None
+
+
+def enable_compilation_cache() -> str | None:
+    """Turn on JAX's persistent compilation cache (MJX programs take minutes to compile).
+
+    The directory is ``$MBEANN_JAX_CACHE_DIR`` or ``~/.cache/mbeann_jax/xla``; an empty value
+    or ``off`` disables it. Nothing changes if a cache directory is already configured.
+
+    Returns:
+        The cache directory in use, or None.
+    """
+    import jax
+
+    path = os.environ.get(
+        "MBEANN_JAX_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "mbeann_jax", "xla")
+    )
+    current = jax.config.jax_compilation_cache_dir
+    if current:
+        return current
+    if not path or path.lower() in ("0", "off", "none"):
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``mbeann-jax`` console script.
+
+    Args:
+        argv: arguments (default ``sys.argv[1:]``).
+
+    Returns:
+        The exit status (0 on success, 2 on a usage or configuration error).
+    """
+    args = build_parser().parse_args(argv)
+    enable_compilation_cache()
+    commands = {
+        "run": _cmd_run,
+        "resume": _cmd_resume,
+        "evaluate": _cmd_evaluate,
+        "experiment": _cmd_experiment,
+        "report": _cmd_report,
+    }
+    try:
+        return commands[args.command](args)
+    except (ValueError, NotImplementedError, FileNotFoundError) as e:
+        print(f"mbeann-jax: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

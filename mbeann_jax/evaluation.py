@@ -1,0 +1,785 @@
+"""Batched episode evaluation: every individual of every trial in one jitted call.
+
+The evaluator interface
+-----------------------
+The run loop (``mbeann_jax.evolution``) talks to an *evaluator*, whatever runs the physics.
+:func:`make_evaluator` ``(task, config, backend)`` returns an object with
+
+* ``task``, ``backend`` (str), ``observation_size``, ``action_size`` (int);
+* ``n_compiles`` (int): how many programs it has compiled so far (0 for a backend that does
+  not compile);
+* ``evaluate(population, norm_mean, norm_std, reset_seeds, record_mask, max_steps)
+  -> EvalResult``, one episode per network, where
+
+  - ``population``: a ``phenotype.Population`` with batch shape ``(B,)`` (numpy arrays, as
+    ``compile_population`` returns them; B = trials x individuals, trial-major);
+  - ``norm_mean``, ``norm_std``: ``(B, obs)`` float32; the network input is
+    ``clip((obs - mean) / std, -clip, clip)`` with the evaluator's ``obs_clip``
+    (no clipping when the config has ``normalize=False``: the host then passes 0 and 1);
+  - ``reset_seeds``: ``(B,)`` uint32; episode b starts from ``env.reset(PRNGKey(seed_b))``
+    (a native backend uses the seed for its own reset generator);
+  - ``record_mask``: ``(B,)`` bool; only those episodes' observations are summed;
+  - ``max_steps``: the episode length limit (truncation).
+
+  and :class:`EvalResult` holds ``returns (B,)``, ``lengths (B,)``, ``diverged (B,)``,
+  ``obs_sum``/``obs_sumsq (B, obs)`` and ``obs_count (B,)`` (zero where not recorded), as
+  numpy float64 / int64 / bool, plus the timings ``compile_seconds``, ``eval_seconds``,
+  ``transfer_seconds`` of this call, ``compiled`` (whether it compiled) and ``steps_run``
+  (steps the batch actually ran, or None).
+
+:func:`get_evaluator` caches evaluators by their settings, so runs in one process (tests,
+notebooks, ``evaluate`` after ``run``) share compiled programs.
+
+Episode semantics (every backend must follow them):
+
+* the node state is 0 at the start; each step the network sees the current observation,
+  ``action = 2 y - 1`` goes to ``env.step``; the reward of a step counts if the episode was
+  still running before it and the step did not diverge (returns are always finite);
+* an episode ends at termination (``done``), at divergence (``info["diverged"]``, or a
+  non-finite reward or observation) or after ``max_steps`` steps; ``lengths`` counts the
+  steps taken, the ending one included;
+* recorded statistics: the raw observations the network acted on (the reset observation
+  included, the terminal one not), finite ones only. The host leaves diverged episodes out.
+
+Backends: ``"mjx"`` (this module, :class:`MJXEvaluator`, any ``envs`` brax env including the
+toy task), ``"mujoco"`` (native MuJoCo, loaded from :data:`BACKENDS` lazily:
+``mbeann_jax.native_evaluation:NativeEvaluator(task, config)``), ``"auto"``: MJX on an
+accelerator, native MuJoCo on a CPU where the task has it (:func:`resolve_backend`).
+
+The MJX program
+---------------
+``vmap`` over the B episodes, a ``lax.while_loop`` over chunks of ``config.chunk_steps`` steps
+(each a ``lax.scan``) that stops as soon as every episode has ended, so batches whose episodes
+all terminated early do not pay for the full episode length. The batched reset is a separate
+program, compiled once per batch size B (an MJX reset, which runs ``mjx.forward``, takes a
+sizeable share of the compile time); it is compiled in parallel with the first rollout;
+rollouts are cached by ``(capacity, B)``, so a population of an already seen capacity bucket
+compiles nothing, and a new bucket compiles only the rollout.
+
+Padding invariance: the weighted sums of the network are accumulated in a fixed order
+(:func:`fixed_order_matvec`: blocks of 16 source slots, each summed in index order, then the
+blocks in order) instead of a ``matmul``. Padded slots sit at the end and only add exact-zero
+blocks, so a network's outputs are bitwise the same at every capacity; a K-trial batch
+(possibly in a larger bucket) therefore reproduces K single-trial runs exactly. This is the
+same network as ``phenotype.network_step`` up to float rounding (tested). Episodes never
+interact, so (on the toy task and, as far as XLA keeps per-element arithmetic independent of
+the batch size, on MJX) the batch size does not change an episode either.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import importlib
+import json
+import time
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbeann_jax.config import Config
+from mbeann_jax.host_network import GAIN as HOST_GAIN
+from mbeann_jax.phenotype import GAIN, Population
+
+assert GAIN == HOST_GAIN, "host_network.GAIN must equal phenotype.GAIN"
+
+BACKENDS: dict[str, str] = {
+    "mjx": "mbeann_jax.evaluation:MJXEvaluator",
+    "mujoco": "mbeann_jax.native_evaluation:NativeEvaluator",
+}
+"""Backend name -> lazy ``"module:Class"``; the class is called as ``Class(task, config)``."""
+
+
+@dataclasses.dataclass
+class EvalResult:
+    """One episode per network (host numpy arrays).
+
+    Attributes:
+        returns: (B,) float64 undiscounted returns.
+        lengths: (B,) int64 steps taken.
+        diverged: (B,) bool, the episode hit a non-finite / diverged state.
+        obs_sum: (B, D) float64 sum of the recorded raw observations (0 if not recorded).
+        obs_sumsq: (B, D) float64 sum of their squares.
+        obs_count: (B,) float64 number of recorded observations.
+        compile_seconds: time spent compiling in this call.
+        eval_seconds: device time of the rollout (after any compile, until results are ready).
+        transfer_seconds: host -> device and device -> host copies.
+        compiled: whether this call compiled a new program.
+        steps_run: environment steps the batch actually ran (the early-exit loop stops once
+            every episode has ended; None for backends that do not report it).
+    """
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    diverged: np.ndarray
+    obs_sum: np.ndarray
+    obs_sumsq: np.ndarray
+    obs_count: np.ndarray
+    compile_seconds: float = 0.0
+    eval_seconds: float = 0.0
+    transfer_seconds: float = 0.0
+    compiled: bool = False
+    steps_run: int | None = None
+
+    @property
+    def env_steps(self) -> int:
+        """Total environment steps of the batch."""
+        return int(np.sum(self.lengths))
+
+
+class Evaluator(Protocol):
+    """What the run loop needs from a backend (see the module docstring)."""
+
+    task: str
+    backend: str
+    observation_size: int
+    action_size: int
+    n_compiles: int
+
+    def evaluate(
+        self,
+        population: Population,
+        norm_mean: np.ndarray,
+        norm_std: np.ndarray,
+        reset_seeds: np.ndarray,
+        record_mask: np.ndarray,
+        max_steps: int,
+    ) -> EvalResult:
+        """Run one episode per network; see the module docstring."""
+        ...
+
+
+def resolve_backend(backend: str, task: str | None = None) -> str:
+    """Map ``"auto"`` to a concrete backend and check the name.
+
+    ``"auto"`` is MJX when JAX runs on an accelerator, and native MuJoCo on a CPU for the
+    tasks the native backend supports (the Gymnasium tasks; the toy task stays on MJX):
+    on a CPU, native MuJoCo is several times faster than MJX (``benchmarks/``).
+
+    Args:
+        backend: ``"auto"``, ``"mjx"`` or ``"mujoco"``.
+        task: the task, needed to resolve ``"auto"`` on a CPU (None: MJX).
+
+    Returns:
+        The concrete backend name.
+    """
+    if backend == "auto":
+        if task is None or jax.default_backend() != "cpu":
+            return "mjx"
+        from mbeann_jax.native_evaluation import supports
+
+        return "mujoco" if supports(task) else "mjx"
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose auto, {', '.join(BACKENDS)}")
+    return backend
+
+
+def make_evaluator(task: str, config: Config, backend: str | None = None) -> Evaluator:
+    """Build the evaluator of a task.
+
+    Args:
+        task: task name (``envs.make`` name).
+        config: the run configuration (solver options, env options, normalization, chunking).
+        backend: overrides ``config.backend`` if given.
+
+    Returns:
+        An evaluator (see the module docstring).
+
+    Raises:
+        NotImplementedError: if the backend's module is not available (``"mujoco"`` before the
+            native evaluator exists).
+    """
+    name = resolve_backend(config.backend if backend is None else backend, task)
+    module_name, _, attr = BACKENDS[name].partition(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as e:
+        raise NotImplementedError(
+            f"backend {name!r} is not available in this installation ({BACKENDS[name]} could "
+            f"not be loaded: {e}); use --backend mjx"
+        ) from e
+    return cls(task, config)
+
+
+_EVALUATOR_CACHE: dict[str, Evaluator] = {}
+
+
+def evaluator_key(task: str, config: Config, backend: str | None = None) -> str:
+    """The settings that determine an evaluator (task, backend, env, chunking, clip, devices).
+
+    Args:
+        task: task name.
+        config: run configuration.
+        backend: backend override.
+
+    Returns:
+        A JSON string key.
+    """
+    name = resolve_backend(config.backend if backend is None else backend, task)
+    return json.dumps(
+        {
+            "task": task,
+            "backend": name,
+            "env": config.env_kwargs(),
+            "chunk_steps": config.chunk_steps,
+            "obs_clip": config.obs_clip if config.normalize else None,
+            "devices": config.devices if name == "mjx" else None,
+        },
+        sort_keys=True,
+        default=str,
+    )
+
+
+def get_evaluator(task: str, config: Config, backend: str | None = None) -> Evaluator:
+    """A cached :func:`make_evaluator`: runs in one process share compiled programs.
+
+    Args:
+        task: task name.
+        config: run configuration.
+        backend: backend override.
+
+    Returns:
+        The evaluator (the same object for the same :func:`evaluator_key`).
+    """
+    key = evaluator_key(task, config, backend)
+    if key not in _EVALUATOR_CACHE:
+        _EVALUATOR_CACHE[key] = make_evaluator(task, config, backend)
+    return _EVALUATOR_CACHE[key]
+
+
+def make_env(task: str, **options: Any) -> Any:
+    """``envs.make(task, **options)``.
+
+    Args:
+        task: task name.
+        **options: environment options.
+
+    Returns:
+        The brax-style environment.
+    """
+    import envs
+
+    return envs.make(task, **options)
+
+
+# ---------------------------------------------------------------------- device network
+
+
+FIXED_ORDER_BLOCK = 16
+"""Block size of :func:`fixed_order_matvec` (capacity buckets are multiples of it)."""
+
+
+def fixed_order_matvec(w: jax.Array, v: jax.Array) -> jax.Array:
+    """``w @ v`` summed in a fixed order that trailing zero padding cannot change.
+
+    The source axis is cut into blocks of :data:`FIXED_ORDER_BLOCK` (zero-padded to a multiple
+    of it). Each block's 16 products are summed in index order (vectorised over blocks), then
+    the block sums are added in block order: ``acc = ((b_0 + b_1) + b_2) + ...``. Extra
+    trailing zero slots only append exact-zero blocks at the end, so the result is bitwise the
+    same at every capacity. (A ``matmul`` makes no such promise: its summation order may
+    depend on the padded size.)
+
+    Args:
+        w: (R, N) weights ``w[dst, src]``.
+        v: (N,) source values.
+
+    Returns:
+        (R,) ``sum_j w[:, j] * v[j]``.
+    """
+    rows, n = w.shape
+    pad = (-n) % FIXED_ORDER_BLOCK
+    if pad:
+        w = jnp.pad(w, ((0, 0), (0, pad)))
+        v = jnp.pad(v, (0, pad))
+    nb = (n + pad) // FIXED_ORDER_BLOCK
+    wb = w.reshape(rows, nb, FIXED_ORDER_BLOCK)
+    vb = v.reshape(nb, FIXED_ORDER_BLOCK)
+    part = wb[:, :, 0] * vb[:, 0]
+    for i in range(1, FIXED_ORDER_BLOCK):
+        part = part + wb[:, :, i] * vb[:, i]
+    acc = part[:, 0]
+    for k in range(1, nb):
+        acc = acc + part[:, k]
+    return acc
+
+
+def network_step_fixed_order(
+    weights: jax.Array,
+    bias: jax.Array,
+    hidden_mask: jax.Array,
+    n_inputs: int,
+    n_outputs: int,
+    state: jax.Array,
+    x: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """One two-phase network update of ONE network, padding-invariant (see module docstring).
+
+    Args:
+        weights: (N, N) float32 ``weights[dst, src]``.
+        bias: (N,) float32.
+        hidden_mask: (N,) bool.
+        n_inputs: I.
+        n_outputs: O.
+        state: (N,) node values of the previous step.
+        x: (I,) network inputs.
+
+    Returns:
+        ``(new_state (N,), y (O,))``, as ``phenotype.network_step``.
+    """
+    n_io = n_inputs + n_outputs
+    v = state.at[:n_inputs].set(x)
+    pre_h = fixed_order_matvec(weights[n_io:], v) - bias[n_io:]
+    h = jnp.where(hidden_mask[n_io:], jax.nn.sigmoid(GAIN * pre_h), 0.0)
+    v_mid = jnp.concatenate([v[:n_io], h])
+    pre_o = fixed_order_matvec(weights[n_inputs:n_io], v_mid) - bias[n_inputs:n_io]
+    y = jax.nn.sigmoid(GAIN * pre_o)
+    return v_mid.at[n_inputs:n_io].set(y), y
+
+
+# ---------------------------------------------------------------------- MJX evaluator
+
+
+def build_reset(env: Any):
+    """The (unjitted) batched reset: ``(B,)`` uint32 seeds -> env states of ``PRNGKey(seed)``.
+
+    Args:
+        env: a brax-style env.
+
+    Returns:
+        ``reset(seeds) -> State`` with batch dimension B.
+    """
+    v_reset = jax.vmap(env.reset)
+
+    def reset(seeds):
+        return v_reset(jax.vmap(jax.random.PRNGKey)(seeds))
+
+    return reset
+
+
+def build_rollout(
+    env: Any,
+    n_inputs: int,
+    n_outputs: int,
+    chunk_steps: int,
+    obs_clip: float | None,
+    freeze_ended: bool = True,
+):
+    """The (unjitted) batched episode function of ``env``, from reset states.
+
+    Args:
+        env: a brax-style env.
+        n_inputs: observation size I.
+        n_outputs: action size O.
+        chunk_steps: steps per ``lax.scan`` chunk.
+        obs_clip: clip bound of the network inputs; None for none.
+        freeze_ended: keep an ended episode's environment state (it is still stepped, as
+            ``vmap`` must, but the result is dropped), so that it never wanders into states
+            that make the physics solver work harder for the whole batch.
+
+    Returns:
+        ``rollout(weights, bias, hidden_mask, mean, std, env_state, record, max_steps)``
+        returning ``(returns, lengths, diverged, obs_sum, obs_sumsq, obs_count, steps_run)``
+        device arrays.
+    """
+
+    def net_step(w, b, m, s, x):
+        return network_step_fixed_order(w, b, m, n_inputs, n_outputs, s, x)
+
+    v_net = jax.vmap(net_step)
+    v_step = jax.vmap(env.step)
+
+    def rollout(weights, bias, hidden_mask, mean, std, env_state, record, max_steps):
+        batch, capacity = bias.shape
+        obs_dim = env_state.obs.shape[-1]
+        f32 = jnp.float32
+        carry = {
+            "t": jnp.zeros((), jnp.int32),
+            "env": env_state,
+            "net": jnp.zeros((batch, capacity), f32),
+            "alive": jnp.ones((batch,), bool),
+            "ret": jnp.zeros((batch,), f32),
+            "len": jnp.zeros((batch,), jnp.int32),
+            "div": jnp.zeros((batch,), bool),
+            "osum": jnp.zeros((batch, obs_dim), f32),
+            "osq": jnp.zeros((batch, obs_dim), f32),
+            "ocount": jnp.zeros((batch,), f32),
+        }
+
+        def one_step(c, _):
+            obs = c["env"].obs
+            active = c["alive"] & (c["t"] < max_steps)
+            x = (obs - mean) / std
+            if obs_clip is not None:
+                x = jnp.clip(x, -obs_clip, obs_clip)
+            net, y = v_net(weights, bias, hidden_mask, c["net"], x.astype(f32))
+            nxt = v_step(c["env"], 2.0 * y - 1.0)
+            reward = nxt.reward.astype(f32)
+            div = (
+                (nxt.info["diverged"] > 0)
+                | ~jnp.isfinite(reward)
+                | ~jnp.all(jnp.isfinite(nxt.obs), axis=-1)
+            )
+            rec = active & record & jnp.all(jnp.isfinite(obs), axis=-1)
+            obs_r = jnp.where(rec[:, None], obs, 0.0)
+            ended = (nxt.done > 0) | div
+            if freeze_ended:
+                nxt = jax.tree_util.tree_map(
+                    lambda new, old: jnp.where(
+                        active.reshape(active.shape + (1,) * (new.ndim - 1)), new, old
+                    ),
+                    nxt,
+                    c["env"],
+                )
+            out = {
+                "t": c["t"] + 1,
+                "env": nxt,
+                "net": net,
+                "alive": active & ~ended,
+                "ret": c["ret"] + jnp.where(active & ~div, reward, 0.0),
+                "len": c["len"] + active.astype(jnp.int32),
+                "div": c["div"] | (active & div),
+                "osum": c["osum"] + obs_r,
+                "osq": c["osq"] + obs_r * obs_r,
+                "ocount": c["ocount"] + rec.astype(f32),
+            }
+            return out, None
+
+        def chunk(c):
+            c, _ = jax.lax.scan(one_step, c, None, length=chunk_steps)
+            return c
+
+        def running(c):
+            return (c["t"] < max_steps) & jnp.any(c["alive"])
+
+        c = jax.lax.while_loop(running, chunk, carry)
+        return c["ret"], c["len"], c["div"], c["osum"], c["osq"], c["ocount"], c["t"]
+
+    return rollout
+
+
+def select_devices(devices: int | None) -> list[Any]:
+    """The first ``devices`` of this process's devices (``jax.local_devices()``).
+
+    Local devices, not ``jax.devices()``: in a multi-process run (``mbeann_jax.distributed``)
+    every process evaluates its own trials on its own devices.
+
+    Args:
+        devices: how many (None: all of them).
+
+    Returns:
+        The devices.
+
+    Raises:
+        ValueError: if more devices are asked for than are visible, or fewer than one.
+    """
+    local = jax.local_devices()
+    if devices is None:
+        return list(local)
+    if isinstance(devices, bool) or not isinstance(devices, int) or devices < 1:
+        raise ValueError(f"devices must be an integer >= 1 or None, got {devices!r}")
+    if devices > len(local):
+        raise ValueError(
+            f"devices={devices} asked for, but only {len(local)} {local[0].platform} device(s) "
+            f"are visible to this process"
+        )
+    return list(local[:devices])
+
+
+def pad_batch(arrays: tuple[np.ndarray, ...], padded: int, record_index: int) -> tuple:
+    """Pad batch-leading arrays to ``padded`` rows by repeating their last row.
+
+    The array at ``record_index`` (the record mask) is padded with False instead, so padded
+    episodes never enter the observation statistics.
+
+    Args:
+        arrays: numpy arrays with the same leading batch size B.
+        padded: the padded batch size (>= B).
+        record_index: position of the record mask in ``arrays``.
+
+    Returns:
+        The padded arrays (the inputs themselves when ``padded == B``).
+    """
+    b = arrays[0].shape[0]
+    if padded == b:
+        return arrays
+    out = []
+    for i, a in enumerate(arrays):
+        if i == record_index:
+            fill = np.zeros((padded - b,) + a.shape[1:], a.dtype)
+        else:
+            fill = np.repeat(a[-1:], padded - b, axis=0)
+        out.append(np.concatenate([a, fill], axis=0))
+    return tuple(out)
+
+
+class MJXEvaluator:
+    """The JAX evaluator (MJX tasks and the pure-JAX toy task); see the module docstring.
+
+    Args:
+        task: task name.
+        config: run configuration (``config.devices``: how many local devices to shard the
+            batch over; None: all).
+
+    Attributes:
+        env: the environment.
+        devices: the devices the batch is sharded over (one: no sharding, the plain path).
+        mesh: the one-axis ``("batch",)`` mesh over ``devices`` (None with one device).
+        n_compiles: programs compiled so far (one per (capacity, padded batch) seen).
+        compile_seconds_total: total compile time.
+        last_input_sharding: the last call's device inputs, ``{name: (Sharding, shape)}``
+            (see :meth:`placement`).
+        last_output_sharding: the same for its device outputs.
+    """
+
+    backend = "mjx"
+
+    def __init__(self, task: str, config: Config) -> None:
+        self.task = task
+        self.devices = select_devices(config.devices)
+        self.env = make_env(task, **config.env_kwargs())
+        self.observation_size = int(self.env.observation_size)
+        self.action_size = int(self.env.action_size)
+        self.chunk_steps = int(config.chunk_steps)
+        self.obs_clip = float(config.obs_clip) if config.normalize else None
+        self._reset = build_reset(self.env)
+        self._rollout = build_rollout(
+            self.env, self.observation_size, self.action_size, self.chunk_steps, self.obs_clip
+        )
+        if len(self.devices) > 1:
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+            self.mesh = Mesh(np.array(self.devices), ("batch",))
+            self._batch_sharding = NamedSharding(self.mesh, PartitionSpec("batch"))
+            self._replicated = NamedSharding(self.mesh, PartitionSpec())
+        else:
+            self.mesh = None
+            self._batch_sharding = self._replicated = None
+        self._cache: dict[tuple, Any] = {}
+        self.n_compiles = 0
+        self.compile_seconds_total = 0.0
+        self.last_input_sharding: dict[str, Any] = {}
+        self.last_output_sharding: dict[str, Any] = {}
+
+    @property
+    def n_devices(self) -> int:
+        """How many devices the batch is sharded over."""
+        return len(self.devices)
+
+    def padded_batch(self, batch: int) -> int:
+        """``batch`` rounded up to a multiple of the device count.
+
+        Args:
+            batch: number of episodes B.
+
+        Returns:
+            The batch size the programs run (B itself on one device).
+        """
+        d = self.n_devices
+        return -(-int(batch) // d) * d
+
+    def placement(self) -> dict[str, Any]:
+        """Where the last :meth:`evaluate` call put its device arrays.
+
+        Returns:
+            ``{"devices": [str], "inputs": {name: info}, "outputs": {name: info}}`` where
+            ``info`` is ``{"devices": [device ids holding a shard], "shape": global shape,
+            "shard_shape": shape of one device's shard}``.
+        """
+
+        def info(arrays):
+            return {
+                k: {
+                    "devices": sorted(d.id for d in sh.device_set),
+                    "shape": list(shape),
+                    "shard_shape": list(sh.shard_shape(shape)),
+                }
+                for k, (sh, shape) in arrays.items()
+            }
+
+        return {
+            "devices": [str(d) for d in self.devices],
+            "inputs": info(self.last_input_sharding),
+            "outputs": info(self.last_output_sharding),
+        }
+
+    def _with_sharding(self, tree: Any, sharding: Any) -> Any:
+        """``ShapeDtypeStruct``s of ``tree`` carrying ``sharding`` (unchanged when None)."""
+        if sharding is None:
+            return tree
+        return jax.tree_util.tree_map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), tree
+        )
+
+    def _compile_all(self, jobs: list[tuple[tuple, Any, tuple, Any]]) -> float:
+        """Compile ``(key, fn, args, out_shardings)`` jobs, concurrently (XLA compiles outside
+        the GIL)."""
+        if not jobs:
+            return 0.0
+        t0 = time.perf_counter()
+
+        def one(job):
+            key, fn, args, out_shardings = job
+            jitted = (
+                jax.jit(fn) if out_shardings is None else jax.jit(fn, out_shardings=out_shardings)
+            )
+            return key, jitted.lower(*args).compile()
+
+        if len(jobs) == 1:
+            results = [one(jobs[0])]
+        else:
+            with concurrent.futures.ThreadPoolExecutor(len(jobs)) as pool:
+                results = list(pool.map(one, jobs))
+        for key, compiled in results:
+            self._cache[key] = compiled
+        seconds = time.perf_counter() - t0
+        self.n_compiles += len(jobs)
+        self.compile_seconds_total += seconds
+        return seconds
+
+    def compiled(self, capacity: int, batch: int) -> tuple[Any, Any, float]:
+        """The compiled reset (per batch) and rollout (per capacity and batch).
+
+        A missing reset and rollout are compiled at the same time in two threads. With several
+        devices the programs are those of the padded batch (:meth:`padded_batch`); they take
+        and return batch-sharded arrays (``max_steps`` and ``steps_run`` replicated).
+
+        Args:
+            capacity: node capacity N.
+            batch: number of episodes B (rounded up to a multiple of the device count).
+
+        Returns:
+            ``(reset, rollout, compile seconds spent in this call)``.
+        """
+        n, b, d = int(capacity), self.padded_batch(batch), self.observation_size
+        sds = jax.ShapeDtypeStruct
+        bs, rep = self._batch_sharding, self._replicated
+        seeds = sds((b,), jnp.uint32)
+        jobs = []
+        if ("reset", b) not in self._cache or ("rollout", n, b) not in self._cache:
+            env_state = jax.eval_shape(self._reset, seeds)
+        if ("reset", b) not in self._cache:
+            out_sh = None if bs is None else jax.tree_util.tree_map(lambda _: bs, env_state)
+            jobs.append((("reset", b), self._reset, (self._with_sharding(seeds, bs),), out_sh))
+        if ("rollout", n, b) not in self._cache:
+            args = (
+                sds((b, n, n), jnp.float32),
+                sds((b, n), jnp.float32),
+                sds((b, n), jnp.bool_),
+                sds((b, d), jnp.float32),
+                sds((b, d), jnp.float32),
+                env_state,
+                sds((b,), jnp.bool_),
+            )
+            args = (*self._with_sharding(args, bs), self._with_sharding(sds((), jnp.int32), rep))
+            out_sh = None if bs is None else (bs, bs, bs, bs, bs, bs, rep)
+            jobs.append((("rollout", n, b), self._rollout, args, out_sh))
+        seconds = self._compile_all(jobs)
+        return self._cache[("reset", b)], self._cache[("rollout", n, b)], seconds
+
+    def compiled_shapes(self) -> list[tuple[int, int]]:
+        """The ``(capacity, batch)`` shapes with a compiled rollout (batch padded).
+
+        Returns:
+            The shapes, in compile order.
+        """
+        return [(k[1], k[2]) for k in self._cache if k[0] == "rollout"]
+
+    def evaluate(
+        self,
+        population: Population,
+        norm_mean: np.ndarray,
+        norm_std: np.ndarray,
+        reset_seeds: np.ndarray,
+        record_mask: np.ndarray,
+        max_steps: int,
+    ) -> EvalResult:
+        """Run one episode per network (see the module docstring for the contract).
+
+        With several devices the batch is padded to a multiple of the device count (copies
+        of the last episode, not recorded), sharded along the mesh axis ``"batch"`` and the
+        results are cut back to B.
+
+        Args:
+            population: compiled networks, batch shape (B,).
+            norm_mean: (B, obs) normalizer means.
+            norm_std: (B, obs) normalizer standard deviations.
+            reset_seeds: (B,) uint32 reset seeds.
+            record_mask: (B,) bool, episodes whose observations are summed.
+            max_steps: episode length limit.
+
+        Returns:
+            The :class:`EvalResult`.
+        """
+        weights = np.asarray(population.weights, np.float32)
+        if weights.ndim != 3:
+            raise ValueError(f"population must have batch shape (B,), got {weights.shape[:-2]}")
+        b, n = weights.shape[0], weights.shape[1]
+        if population.n_inputs != self.observation_size or population.n_outputs != (
+            self.action_size
+        ):
+            raise ValueError(
+                f"networks have {population.n_inputs} inputs and {population.n_outputs} outputs; "
+                f"{self.task} needs {self.observation_size} and {self.action_size}"
+            )
+        shapes = {
+            "norm_mean": (np.shape(norm_mean), (b, self.observation_size)),
+            "norm_std": (np.shape(norm_std), (b, self.observation_size)),
+            "reset_seeds": (np.shape(reset_seeds), (b,)),
+            "record_mask": (np.shape(record_mask), (b,)),
+        }
+        for name, (got, want) in shapes.items():
+            if tuple(got) != want:
+                raise ValueError(f"{name} must have shape {want}, got {tuple(got)}")
+        if int(max_steps) < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        b_pad = self.padded_batch(b)
+        reset_fn, rollout_fn, compile_seconds = self.compiled(n, b_pad)
+
+        t0 = time.perf_counter()
+        batched = (
+            weights,
+            np.asarray(population.bias, np.float32),
+            np.asarray(population.hidden_mask, bool),
+            np.asarray(norm_mean, np.float32),
+            np.asarray(norm_std, np.float32),
+            np.asarray(reset_seeds, np.uint32),
+            np.asarray(record_mask, bool),
+        )
+        host = (*pad_batch(batched, b_pad, record_index=6), np.asarray(max_steps, np.int32))
+        if self._batch_sharding is None:
+            arrays = jax.device_put(host)
+        else:
+            shardings = (self._batch_sharding,) * 7 + (self._replicated,)
+            arrays = jax.device_put(host, shardings)
+        jax.block_until_ready(arrays)
+        w, bias, mask, mean, std, seeds, record, steps = arrays
+        t1 = time.perf_counter()
+        out = rollout_fn(w, bias, mask, mean, std, reset_fn(seeds), record, steps)
+        jax.block_until_ready(out)
+        t2 = time.perf_counter()
+        names = ("weights", "bias", "hidden_mask", "norm_mean", "norm_std", "reset_seeds")
+        self.last_input_sharding = {
+            k: (a.sharding, a.shape)
+            for k, a in zip((*names, "record_mask", "max_steps"), arrays, strict=True)
+        }
+        out_names = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
+        self.last_output_sharding = {
+            k: (a.sharding, a.shape) for k, a in zip((*out_names, "steps_run"), out, strict=True)
+        }
+        ret, length, div, osum, osq, ocount, steps_run = jax.device_get(out)
+        t3 = time.perf_counter()
+        return EvalResult(
+            returns=np.asarray(ret[:b], np.float64),
+            lengths=np.asarray(length[:b], np.int64),
+            diverged=np.asarray(div[:b], bool),
+            obs_sum=np.asarray(osum[:b], np.float64),
+            obs_sumsq=np.asarray(osq[:b], np.float64),
+            obs_count=np.asarray(ocount[:b], np.float64),
+            compile_seconds=compile_seconds,
+            eval_seconds=t2 - t1,
+            transfer_seconds=(t1 - t0) + (t3 - t2),
+            compiled=compile_seconds > 0.0,
+            steps_run=int(steps_run),
+        )

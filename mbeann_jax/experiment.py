@@ -1,0 +1,283 @@
+"""``experiment(task, algorithms, trials, out, **overrides)``: the paper's comparison, resumable.
+
+Each algorithm runs ``trials`` independent trials at the paper's settings
+(``mbeann_jax.presets.paper``: population, generations, step size, mutation probabilities,
+tournament size population / 10), with any override applied to every algorithm, into its own
+run directory ``out/<algorithm>/`` (``mbeann_jax.run(config, trials, seed, out=...)``). All
+algorithms share the seed, so trial k of every algorithm has seed ``seed + k``.
+
+An experiment can span several calls (a job killed by a time limit, or ``stop_after``): calling
+``experiment`` again with the same arguments inspects each run directory and
+
+* skips an algorithm whose run is complete (every trial has every generation in
+  ``history.csv``);
+* resumes a partial run from its latest checkpoint (``mbeann_jax.run(..., resume=True)``);
+* starts an algorithm that has no run directory yet;
+* refuses (``ValueError``) a run directory whose ``config.json`` describes another
+  configuration, trial count or seed, naming the settings that differ.
+
+``out/experiment.json`` records the request and each algorithm's status. The figures and tests
+are left to :func:`mbeann_jax.report.report` (``report(out, out / "report")``).
+
+The name ``"openai-es"`` adds the fixed-topology OpenAI-ES baseline
+(:mod:`mbeann_jax.openai_es`), run last with the IN-MBEANN preset's task settings and, where
+the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its mean). A partial
+OpenAI-ES run has no checkpoints and is rerun from the start.
+
+Example:
+    >>> res = experiment("HalfCheetah-v5", ["mbeann", "split-mbeann"], trials=30,
+    ...                  out="runs/halfcheetah")                      # doctest: +SKIP
+    >>> report(res.out, res.out / "report")                            # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+STATUS_NEW = "new"
+STATUS_PARTIAL = "partial"
+STATUS_COMPLETE = "complete"
+ES_NAME = "openai-es"
+
+
+@dataclasses.dataclass
+class ExperimentResult:
+    """What :func:`experiment` did.
+
+    Attributes:
+        out: the experiment directory.
+        task: the task.
+        trials: trials per algorithm.
+        seed: the shared seed.
+        run_dirs: algorithm -> its run directory.
+        actions: algorithm -> ``"ran"``, ``"resumed"`` or ``"skipped"`` (this call).
+        status: algorithm -> ``"complete"`` or ``"partial"`` after this call.
+    """
+
+    out: Path
+    task: str
+    trials: int
+    seed: int
+    run_dirs: dict[str, Path]
+    actions: dict[str, str]
+    status: dict[str, str]
+
+    @property
+    def complete(self) -> bool:
+        """True when every algorithm's run is complete."""
+        return all(s == STATUS_COMPLETE for s in self.status.values())
+
+
+def parse_algorithms(algorithms: str | Sequence[str] | None) -> list[str]:
+    """Validate a list of algorithm names (a comma-separated string is accepted).
+
+    Args:
+        algorithms: names, ``"mbeann,split-mbeann"``, or None for all four.
+
+    Returns:
+        The names, in the given order.
+
+    Raises:
+        ValueError: for an unknown or repeated name, or an empty list.
+    """
+    from mbeann_jax.config import ALGORITHMS
+
+    known = (*ALGORITHMS, ES_NAME)
+    if algorithms is None:
+        return list(ALGORITHMS)
+    if isinstance(algorithms, str):
+        algorithms = [a.strip() for a in algorithms.split(",") if a.strip()]
+    names = [str(a).strip().lower() for a in algorithms]
+    if not names:
+        raise ValueError("no algorithm given")
+    for a in names:
+        if a not in known:
+            raise ValueError(f"unknown algorithm {a!r}; choose from {', '.join(known)}")
+    dup = sorted({a for a in names if names.count(a) > 1})
+    if dup:
+        raise ValueError(f"algorithm(s) listed twice: {', '.join(dup)}")
+    return names
+
+
+def _config_difference(saved: dict[str, Any], wanted: dict[str, Any]) -> list[str]:
+    keys = sorted(set(saved) | set(wanted))
+    return [
+        f"{k}: {saved.get(k)!r} in the run, {wanted.get(k)!r} requested"
+        for k in keys
+        if saved.get(k) != wanted.get(k)
+    ]
+
+
+def run_status(run_dir: str | os.PathLike[str], config: Any, trials: int, seed: int) -> str:
+    """Whether a run directory is new, partial or complete for this configuration.
+
+    Args:
+        run_dir: the algorithm's run directory.
+        config: the requested ``Config``.
+        trials: the requested number of trials.
+        seed: the requested seed.
+
+    Returns:
+        :data:`STATUS_NEW` (no ``config.json``), :data:`STATUS_PARTIAL` or
+        :data:`STATUS_COMPLETE` (``history.csv`` has generations ``0..G-1`` for every trial).
+
+    Raises:
+        ValueError: if the directory holds a run of another configuration, trials or seed.
+    """
+    from mbeann_jax.history_io import load_config, read_history
+
+    path = Path(run_dir)
+    saved = load_config(path)
+    if not saved:
+        return STATUS_NEW
+    wanted = {"config": config.to_json(), "trials": int(trials), "seed": int(seed)}
+    diff = _config_difference(saved.get("config", {}), wanted["config"])
+    for key in ("trials", "seed"):
+        if saved.get(key) != wanted[key]:
+            diff.append(f"{key}: {saved.get(key)!r} in the run, {wanted[key]!r} requested")
+    if diff:
+        raise ValueError(
+            f"{path} holds a different run than requested ({'; '.join(diff)}); use another "
+            "output directory or the same settings"
+        )
+    hist_path = path / "history.csv"
+    if not hist_path.exists():
+        return STATUS_PARTIAL
+    h = read_history(hist_path)
+    done = set(zip(h["trial"].tolist(), h["generation"].tolist(), strict=True))
+    need = {(k, g) for k in range(trials) for g in range(config.generations)}
+    return STATUS_COMPLETE if need <= done else STATUS_PARTIAL
+
+
+def experiment(
+    task: str,
+    algorithms: str | Sequence[str] | None = None,
+    trials: int = 30,
+    out: str | os.PathLike[str] = "runs/experiment",
+    seed: int = 0,
+    *,
+    progress: bool | None = None,
+    stop_after: int | None = None,
+    **overrides: Any,
+) -> ExperimentResult:
+    """Run (or resume) every algorithm on one task, each into ``out/<algorithm>/``.
+
+    Args:
+        task: the task, e.g. ``"HalfCheetah-v5"`` (or the toy ``"PointReach-v0"``).
+        algorithms: names (or a comma-separated string); None for the paper's four.
+        trials: independent trials per algorithm (30 in the paper).
+        out: the experiment directory.
+        seed: the seed shared by all algorithms (trial k has seed ``seed + k``).
+        progress: show progress bars (default: when stderr is a terminal).
+        stop_after: run at most this many generations per algorithm in this call (the next
+            call resumes from the latest checkpoint; set ``checkpoint_every`` accordingly).
+        **overrides: ``Config`` settings applied to every algorithm (``population``,
+            ``generations``, ``episode_steps``, ``backend``, ...); None values are ignored.
+
+    Returns:
+        An :class:`ExperimentResult`.
+
+    Raises:
+        ValueError: on an unknown algorithm or setting, or a run directory holding another
+            run (see :func:`run_status`).
+    """
+    from mbeann_jax import openai_es, presets
+    from mbeann_jax.evolution import run
+
+    names = parse_algorithms(algorithms)
+    # The ES baseline runs after the MBEANN algorithms so it can take their env-step budget.
+    names = [a for a in names if a != ES_NAME] + [a for a in names if a == ES_NAME]
+    if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
+        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
+        raise ValueError(f"stop_after must be an integer >= 1 or None, got {stop_after!r}")
+    trials, seed = int(trials), int(seed)
+    mbeann_names = [a for a in names if a != ES_NAME]
+    configs: dict[str, Any] = {a: presets.paper(task, a, **overrides) for a in mbeann_names}
+    root = Path(out)
+    if ES_NAME in names:
+        configs[ES_NAME] = openai_es.from_mbeann_config(
+            presets.paper(task, "in-mbeann", **overrides)
+        )
+    root.mkdir(parents=True, exist_ok=True)
+
+    def es_budget() -> int | None:
+        split = root / "split-mbeann"
+        if (split / "history.csv").exists():
+            return openai_es.env_steps_of_run(split, "mean")
+        return None
+
+    def status_of(a: str) -> str:
+        if a == ES_NAME:
+            return openai_es.run_status(root / a, configs[a], trials, seed, es_budget())
+        return run_status(root / a, configs[a], trials, seed)
+
+    statuses = {a: status_of(a) for a in names}
+
+    record: dict[str, Any] = {
+        "format": "mbeann_jax.experiment",
+        "task": task,
+        "algorithms": names,
+        "trials": trials,
+        "seed": seed,
+        "overrides": {k: v for k, v in overrides.items() if v is not None},
+        "status": dict(statuses),
+    }
+    _write_record(root, record)
+    actions: dict[str, str] = {}
+    for a in names:
+        d = root / a
+        if statuses[a] == STATUS_COMPLETE:
+            actions[a] = "skipped"
+            continue
+        resume = statuses[a] == STATUS_PARTIAL
+        if a == ES_NAME:
+            openai_es.run_openai_es(
+                task,
+                configs[a],
+                trials=trials,
+                seed=seed,
+                out=d,
+                env_step_budget=es_budget(),
+                verbose=bool(progress),
+            )
+            actions[a] = "rerun" if resume else "ran"
+            statuses[a] = status_of(a)
+            record["status"] = dict(statuses)
+            _write_record(root, record)
+            continue
+        run(
+            configs[a],
+            trials=trials,
+            seed=seed,
+            out=d,
+            resume=resume,
+            progress=progress,
+            stop_after=stop_after,
+        )
+        actions[a] = "resumed" if resume else "ran"
+        statuses[a] = status_of(a)
+        record["status"] = dict(statuses)
+        _write_record(root, record)
+    return ExperimentResult(
+        out=root,
+        task=task,
+        trials=trials,
+        seed=seed,
+        run_dirs={a: root / a for a in names},
+        actions=actions,
+        status=statuses,
+    )
+
+
+def _write_record(root: Path, record: dict[str, Any]) -> None:
+    tmp = root / "experiment.json.tmp"
+    tmp.write_text(json.dumps(record, indent=1, default=str))
+    os.replace(tmp, root / "experiment.json")

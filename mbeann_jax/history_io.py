@@ -1,0 +1,364 @@
+"""Read run directories: ``config.json``, ``history.csv`` and champion files.
+
+A run directory is written by ``mbeann_jax.run(..., out=DIR)`` (layout in
+``docs/architecture.md``). ``history.csv`` has one row per generation and trial with the columns
+:data:`HISTORY_COLUMNS`; this module loads it into a dict of numpy arrays (no pandas) and offers
+the per-generation views the figures need: a ``(trials, generations)`` matrix of one column, and
+the final best fitness of every trial.
+
+Example:
+    >>> run = load_run("runs/halfcheetah/split-mbeann")        # doctest: +SKIP
+    >>> gens, best = run.matrix("best")                       # doctest: +SKIP
+    >>> run.final_best()                                      # doctest: +SKIP
+    array([1834.2, 1702.9])
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HISTORY_COLUMNS: tuple[str, ...] = (
+    "generation",
+    "trial",
+    "seed",
+    "best",
+    "mean",
+    "std",
+    "min",
+    "best_hidden",
+    "best_links",
+    "best_operons",
+    "mean_hidden",
+    "mean_links",
+    "mean_operons",
+    "env_steps",
+    "time_eval",
+    "time_host",
+    "time_compile",
+    "time_transfer",
+)
+"""The documented columns of ``history.csv``, in order."""
+
+REQUIRED_COLUMNS: tuple[str, ...] = ("generation", "trial", "best")
+"""Columns the figures and statistics cannot do without."""
+
+_INT_COLUMNS = ("generation", "trial", "seed")
+
+History = dict[str, np.ndarray]
+"""A loaded ``history.csv``: column name -> (rows,) array (int64 or float64)."""
+
+
+def read_history(path: str | os.PathLike[str]) -> History:
+    """Load a ``history.csv`` file.
+
+    Integer columns (``generation``, ``trial``, ``seed``) become int64, every other column
+    float64 (an empty cell becomes NaN). Unknown extra columns are kept.
+
+    Args:
+        path: the CSV file.
+
+    Returns:
+        A dict column -> (rows,) array.
+
+    Raises:
+        ValueError: if the file has no header or lacks a required column.
+        FileNotFoundError: if the file does not exist.
+    """
+    path = Path(path)
+    with path.open(newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise ValueError(f"{path} is empty (no header row)") from None
+        rows = [r for r in reader if r]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise ValueError(f"{path} lacks the column(s) {missing}; header is {header}")
+    out: History = {}
+    for j, name in enumerate(header):
+        cells = [r[j].strip() if j < len(r) else "" for r in rows]
+        if name in _INT_COLUMNS:
+            out[name] = np.array([int(float(c)) if c else -1 for c in cells], dtype=np.int64)
+        else:
+            out[name] = np.array([float(c) if c else np.nan for c in cells], dtype=np.float64)
+    return out
+
+
+def history_from_rows(rows: Iterable[Mapping[str, Any]]) -> History:
+    """Column arrays from row dicts (e.g. the ``rows`` of ``mbeann_jax.evolution.History``).
+
+    Args:
+        rows: one mapping per (generation, trial) with at least the required columns.
+
+    Returns:
+        A dict column -> (rows,) array, like :func:`read_history`.
+
+    Raises:
+        ValueError: if a required column is missing.
+    """
+    rows = list(rows)
+    names = list(rows[0]) if rows else list(REQUIRED_COLUMNS)
+    missing = [c for c in REQUIRED_COLUMNS if c not in names]
+    if missing:
+        raise ValueError(f"history rows lack the column(s) {missing}")
+    out: History = {}
+    for name in names:
+        if name.startswith("_"):
+            continue
+        vals = [r.get(name) for r in rows]
+        if name in _INT_COLUMNS:
+            out[name] = np.array([int(v) for v in vals], dtype=np.int64)
+        else:
+            try:
+                out[name] = np.array(
+                    [np.nan if v is None or v == "" else float(v) for v in vals], dtype=np.float64
+                )
+            except (TypeError, ValueError):
+                continue  # a non-numeric extra column: not needed for the figures
+    return out
+
+
+def write_history(path: str | os.PathLike[str], history: Mapping[str, Iterable[Any]]) -> None:
+    """Write a history dict as CSV (the documented columns first, extra ones after).
+
+    Used by tests and tools that build synthetic histories.
+
+    Args:
+        path: the CSV file to write.
+        history: column name -> values (all of the same length).
+    """
+    cols = [c for c in HISTORY_COLUMNS if c in history] + [
+        c for c in history if c not in HISTORY_COLUMNS
+    ]
+    arrays = [np.asarray(list(history[c])) for c in cols]
+    n = {a.shape[0] for a in arrays}
+    if len(n) > 1:
+        raise ValueError(
+            "history columns have different lengths: "
+            f"{ {c: a.shape[0] for c, a in zip(cols, arrays, strict=True)} }"
+        )
+    with Path(path).open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for i in range(arrays[0].shape[0] if arrays else 0):
+            w.writerow([a[i].item() for a in arrays])
+
+
+def _find(config: Mapping[str, Any], key: str) -> Any:
+    """``config[key]``, looking one level into nested dicts if needed (None if absent)."""
+    if key in config:
+        return config[key]
+    for v in config.values():
+        if isinstance(v, Mapping) and key in v:
+            return v[key]
+    return None
+
+
+@dataclasses.dataclass
+class RunData:
+    """One run directory, loaded.
+
+    Attributes:
+        path: the run directory.
+        config: the parsed ``config.json`` (empty dict if the file is missing).
+        task: the task name (``config["task"]``).
+        algorithm: the algorithm name (``config["algorithm"]``, else the directory name).
+        history: the loaded ``history.csv``.
+    """
+
+    path: Path
+    config: dict[str, Any]
+    task: str
+    algorithm: str
+    history: History
+
+    @property
+    def trials(self) -> np.ndarray:
+        """Sorted distinct trial indices present in the history."""
+        return np.unique(self.history["trial"])
+
+    @property
+    def generations(self) -> np.ndarray:
+        """Sorted distinct generation indices present in the history."""
+        return np.unique(self.history["generation"])
+
+    def matrix(self, column: str) -> tuple[np.ndarray, np.ndarray]:
+        """One column as a (trials, generations) matrix.
+
+        Args:
+            column: a history column, e.g. ``"best"`` or ``"best_hidden"``.
+
+        Returns:
+            ``(generations (G,), values (T, G))``; a missing (trial, generation) cell is NaN.
+        """
+        return history_matrix(self.history, column)
+
+    def final_best(self, column: str = "best") -> np.ndarray:
+        """The value of ``column`` in the last recorded generation of every trial.
+
+        Args:
+            column: the column (default ``"best"``: the best fitness of the final generation,
+                the quantity the paper's box plots and tests use).
+
+        Returns:
+            (T,) array, one value per trial, in trial order.
+        """
+        return final_values(self.history, column)
+
+    def champion_path(self, trial: int = 0, generation: int | None = None) -> Path:
+        """Path of a champion file (the best-ever one when ``generation`` is None).
+
+        Args:
+            trial: the trial index.
+            generation: the generation, or None for ``trial{k:02d}_best.json``.
+
+        Returns:
+            The path (not checked for existence).
+        """
+        name = (
+            f"trial{trial:02d}_best.json"
+            if generation is None
+            else f"trial{trial:02d}_gen{generation:04d}.json"
+        )
+        return self.path / "champions" / name
+
+    def champion(self, trial: int = 0, generation: int | None = None) -> dict[str, Any]:
+        """Load a champion file (see :func:`load_champion`).
+
+        Args:
+            trial: the trial index.
+            generation: the generation, or None for the best-ever champion of the trial.
+
+        Returns:
+            The champion dict with ``"genome"`` as a ``Genome``.
+        """
+        return load_champion(self.champion_path(trial, generation))
+
+
+def history_matrix(history: Mapping[str, np.ndarray], column: str) -> tuple[np.ndarray, np.ndarray]:
+    """One history column as a (trials, generations) matrix.
+
+    Args:
+        history: a loaded history (``read_history``) or any dict with ``generation``,
+            ``trial`` and ``column`` arrays.
+        column: the column to pivot.
+
+    Returns:
+        ``(generations (G,), values (T, G))`` with NaN where a (trial, generation) is missing.
+
+    Raises:
+        ValueError: if the column is absent.
+    """
+    if column not in history:
+        raise ValueError(f"history has no column {column!r}; columns are {sorted(history)}")
+    gen = np.asarray(history["generation"], dtype=np.int64)
+    trial = np.asarray(history["trial"], dtype=np.int64)
+    vals = np.asarray(history[column], dtype=np.float64)
+    gens, gi = np.unique(gen, return_inverse=True)
+    trials, ti = np.unique(trial, return_inverse=True)
+    out = np.full((trials.size, gens.size), np.nan)
+    out[ti, gi] = vals
+    return gens, out
+
+
+def final_values(history: Mapping[str, np.ndarray], column: str = "best") -> np.ndarray:
+    """The value of ``column`` at each trial's last recorded generation.
+
+    Args:
+        history: a loaded history.
+        column: the column.
+
+    Returns:
+        (T,) array in trial order.
+    """
+    _, m = history_matrix(history, column)
+    out = np.empty(m.shape[0])
+    for k, row in enumerate(m):
+        ok = np.flatnonzero(~np.isnan(row))
+        out[k] = row[ok[-1]] if ok.size else np.nan
+    return out
+
+
+def load_config(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse ``config.json`` of a run directory (empty dict if there is none).
+
+    Args:
+        run_dir: the run directory.
+
+    Returns:
+        The configuration dict.
+    """
+    p = Path(run_dir) / "config.json"
+    if not p.exists():
+        return {}
+    with p.open() as f:
+        data = json.load(f)
+    if not isinstance(data, dict):
+        raise ValueError(f"{p} must hold a JSON object, got {type(data).__name__}")
+    return data
+
+
+def load_run(run_dir: str | os.PathLike[str]) -> RunData:
+    """Load a run directory's configuration and history.
+
+    Args:
+        run_dir: a directory holding ``history.csv`` (and normally ``config.json``).
+
+    Returns:
+        The :class:`RunData`.
+
+    Raises:
+        FileNotFoundError: if the directory or its ``history.csv`` is missing.
+    """
+    path = Path(run_dir)
+    if not path.is_dir():
+        raise FileNotFoundError(f"run directory {path} does not exist")
+    hist_path = path / "history.csv"
+    if not hist_path.exists():
+        raise FileNotFoundError(f"{path} has no history.csv (not a run directory, or not started)")
+    config = load_config(path)
+    task = _find(config, "task")
+    algorithm = _find(config, "algorithm")
+    return RunData(
+        path=path,
+        config=config,
+        task=str(task) if task is not None else "unknown-task",
+        algorithm=str(algorithm) if algorithm is not None else path.name,
+        history=read_history(hist_path),
+    )
+
+
+def load_champion(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Load a champion JSON file; its ``"genome"`` entry becomes a ``Genome``.
+
+    Args:
+        path: the champion file (format in ``docs/architecture.md``).
+
+    Returns:
+        The champion dict: ``task``, ``algorithm``, ``trial``, ``generation``, ``fitness``,
+        ``genome`` (a validated ``Genome``) and ``normalizer`` (dict of numpy arrays or None).
+    """
+    from mbeann_jax.genome import Genome
+
+    with Path(path).open() as f:
+        data = json.load(f)
+    if not isinstance(data, dict) or "genome" not in data:
+        raise ValueError(f"{path} is not a champion file (no 'genome' entry)")
+    data["genome"] = Genome.from_json(data["genome"])
+    norm = data.get("normalizer")
+    if norm is not None:
+        data["normalizer"] = {
+            "mean": np.asarray(norm["mean"], np.float64),
+            "std": np.asarray(norm["std"], np.float64),
+            "count": float(norm.get("count", 0.0)),
+        }
+    return data

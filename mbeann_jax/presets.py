@@ -1,0 +1,108 @@
+"""The paper's settings per task and algorithm, as :class:`~mbeann_jax.config.Config` objects.
+
+Paper (``/work/shared/paper/split-mbeann.txt``, Sec. IV-B):
+
+* HalfCheetah-v5: population 200, 200 generations, step size 0.01;
+* Hopper-v5 and Walker2d-v5: population 500, 500 generations, step size 0.005;
+* all: ``p_param = 1.0``, ``p_node = 0.03``, ``p_link = 0.3`` (doubled for SPLIT-MBEANN-2),
+  tournament size population / 10, no elitism, episodes of 1000 steps, 1:1 split,
+  OpenAI-ES normalization (``calc_obstat_prob = 0.01``) for every algorithm but MBEANN.
+
+``PointReach-v0`` (the toy task of ``envs.toy``) gets small fast settings for tests and demos.
+
+Example:
+    >>> cfg = paper("Hopper-v5", "split-mbeann", generations=10)
+    >>> cfg.population, cfg.tournament_size, cfg.step_size, cfg.generations
+    (500, 50, 0.005, 10)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mbeann_jax.config import ALGORITHMS, Config, known_tasks
+
+TASK_SETTINGS: dict[str, dict[str, Any]] = {
+    "HalfCheetah-v5": {"population": 200, "generations": 200, "step_size": 0.01},
+    "Hopper-v5": {"population": 500, "generations": 500, "step_size": 0.005},
+    "Walker2d-v5": {"population": 500, "generations": 500, "step_size": 0.005},
+    "PointReach-v0": {
+        "population": 32,
+        "generations": 10,
+        "step_size": 0.1,
+        "episode_steps": 100,
+        "chunk_steps": 10,
+    },
+}
+"""Per-task settings (the rest are the common defaults below)."""
+
+BASE_P_NODE = 0.03
+BASE_P_LINK = 0.3
+
+
+def algorithm_settings(algorithm: str) -> dict[str, Any]:
+    """The settings that an algorithm fixes (normalization, topology probabilities).
+
+    Args:
+        algorithm: one of :data:`~mbeann_jax.config.ALGORITHMS`.
+
+    Returns:
+        A dict of config fields.
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
+    factor = 2.0 if algorithm == "split-mbeann-2" else 1.0
+    return {
+        "algorithm": algorithm,
+        "normalize": algorithm != "mbeann",
+        "p_node": BASE_P_NODE * factor,
+        "p_link": BASE_P_LINK * factor,
+    }
+
+
+def default_tournament_size(population: int) -> int:
+    """The paper's tournament size population / 10, at least 2 and at most the population.
+
+    Args:
+        population: the population size.
+
+    Returns:
+        The tournament size.
+    """
+    return max(1, min(int(population), max(2, int(population) // 10)))
+
+
+def paper(task: str, algorithm: str, **overrides: Any) -> Config:
+    """The paper's configuration of ``algorithm`` on ``task``, with overrides.
+
+    The tournament size follows an overridden population (population / 10) unless it is
+    overridden itself.
+
+    Args:
+        task: a task name (e.g. ``"HalfCheetah-v5"``).
+        algorithm: ``"mbeann"``, ``"in-mbeann"``, ``"split-mbeann"`` or ``"split-mbeann-2"``.
+        **overrides: any :class:`~mbeann_jax.config.Config` field. ``None`` values are ignored
+            (convenient for command-line options that were not given).
+
+    Returns:
+        The validated config.
+
+    Raises:
+        ValueError: for an unknown task, algorithm or setting, or an invalid value.
+    """
+    if task not in TASK_SETTINGS:
+        if task in known_tasks():
+            raise ValueError(f"task {task!r} has no preset; known presets: {sorted(TASK_SETTINGS)}")
+        raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(sorted(TASK_SETTINGS))}")
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    fields = set(Config.__dataclass_fields__)
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown config setting(s): {', '.join(unknown)}")
+    settings: dict[str, Any] = {"task": task}
+    settings.update(TASK_SETTINGS[task])
+    settings.update(algorithm_settings(algorithm))
+    settings.update(overrides)
+    if "tournament_size" not in overrides:
+        settings["tournament_size"] = default_tournament_size(settings["population"])
+    return Config(**settings)

@@ -1,0 +1,176 @@
+"""Replay saved champions: in the real Gymnasium environment (CPU MuJoCo) and in MJX.
+
+A champion file (``champions/trial{k:02d}_best.json``, format in ``docs/architecture.md``)
+holds the genome and the normalizer it was evolved with. :func:`gymnasium_returns` runs it in
+``gymnasium.make(task)`` with the numpy :class:`~mbeann_jax.host_network.HostNetwork`;
+:func:`mjx_returns` runs it in the run's own evaluator (same batch program as evolution).
+Network input: ``clip((obs - mean) / std, -obs_clip, obs_clip)`` with the champion's
+normalizer, or the raw observation when it has none (MBEANN).
+
+Example:
+    >>> champ = load_best_champion("runs/x")                  # doctest: +SKIP
+    >>> gymnasium_returns(champ, episodes=10, max_steps=1000)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mbeann_jax.config import Config
+from mbeann_jax.genome import Genome
+from mbeann_jax.host_network import HostNetwork
+from mbeann_jax.phenotype import compile_population
+
+
+def load_champion(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a champion file; ``"genome"`` becomes a :class:`Genome`.
+
+    Args:
+        path: the JSON file.
+
+    Returns:
+        The champion dict.
+    """
+    with open(path) as f:
+        data = json.load(f)
+    if "genome" not in data:
+        raise ValueError(f"{path} is not a champion file (no 'genome')")
+    data["genome"] = Genome.from_json(data["genome"])
+    return data
+
+
+def load_best_champion(run_dir: str | os.PathLike[str], trial: int | None = None) -> dict[str, Any]:
+    """The best-ever champion of a run (of one trial, or the fittest over all trials).
+
+    Args:
+        run_dir: the run directory.
+        trial: a trial index, or None for the best over trials.
+
+    Returns:
+        The champion dict (with ``"path"`` added).
+    """
+    champions = Path(run_dir) / "champions"
+    if trial is not None:
+        paths = [champions / f"trial{trial:02d}_best.json"]
+    else:
+        paths = sorted(champions.glob("trial*_best.json"))
+    paths = [p for p in paths if p.is_file()]
+    if not paths:
+        raise ValueError(f"no best-champion file in {champions}")
+    best = None
+    for p in paths:
+        c = load_champion(p)
+        c["path"] = str(p)
+        f = -math.inf if c.get("fitness") is None else float(c["fitness"])
+        if best is None or f > best[0]:
+            best = (f, c)
+    return best[1]
+
+
+def _inputs(obs: np.ndarray, champion: dict[str, Any]) -> np.ndarray:
+    norm = champion.get("normalizer")
+    obs = np.asarray(obs, np.float64)
+    if norm is None:
+        return obs
+    clip = champion.get("obs_clip") or 5.0
+    return np.clip((obs - np.asarray(norm["mean"])) / np.asarray(norm["std"]), -clip, clip)
+
+
+def gymnasium_returns(
+    champion: dict[str, Any], episodes: int = 10, max_steps: int = 1000, seed: int = 0
+) -> np.ndarray:
+    """Returns of a champion in ``gymnasium.make(task)`` (float64 host network).
+
+    Args:
+        champion: a champion dict (:func:`load_champion`).
+        episodes: number of episodes; episode i resets with ``seed + i``.
+        max_steps: time limit.
+        seed: first reset seed.
+
+    Returns:
+        (episodes,) returns.
+    """
+    import gymnasium
+
+    env = gymnasium.make(champion["task"], max_episode_steps=int(max_steps))
+    net = HostNetwork(compile_population([champion["genome"]]))
+    out = np.zeros(episodes)
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            net.reset()
+            total = 0.0
+            for _ in range(int(max_steps)):
+                action = net.act(_inputs(obs, champion)[None])[0]
+                obs, reward, terminated, truncated, _ = env.step(action)
+                total += float(reward)
+                if terminated or truncated:
+                    break
+            out[i] = total
+    finally:
+        env.close()
+    return out
+
+
+def mjx_returns(
+    champion: dict[str, Any],
+    config: Config,
+    episodes: int = 10,
+    max_steps: int | None = None,
+    seed: int = 0,
+    evaluator: Any | None = None,
+    batch: int | None = None,
+    capacity: int | None = None,
+) -> np.ndarray:
+    """Returns of a champion in the run's evaluator (MJX), one batch of ``episodes``.
+
+    If the evaluator already compiled a program with at least ``episodes`` episodes and a
+    large enough capacity (for example the run's own batch), the batch is padded with copies
+    of the champion to reuse it instead of compiling a new one.
+
+    Args:
+        champion: a champion dict.
+        config: the run's configuration (task, env options, normalization).
+        episodes: number of episodes; episode i uses reset seed ``seed + i``.
+        max_steps: time limit (default ``config.episode_steps``).
+        seed: first reset seed.
+        evaluator: an evaluator to reuse (default: the cached one of the config).
+        batch: run this many episodes (at least ``episodes``; the extra ones are copies whose
+            results are dropped), e.g. the run's own batch so that a persistent compilation
+            cache can serve the program.
+        capacity: node capacity of the compiled network (default: its bucket).
+
+    Returns:
+        (episodes,) returns (NaN for diverged episodes).
+    """
+    from mbeann_jax.evaluation import get_evaluator
+
+    ev = get_evaluator(config.task, config, backend="mjx") if evaluator is None else evaluator
+    genome = champion["genome"]
+    shapes = getattr(ev, "compiled_shapes", lambda: [])()
+    fitting = [(b, n) for n, b in shapes if b >= episodes and n >= genome.n_nodes]
+    if fitting and batch is None and capacity is None:
+        batch, capacity = min(fitting)  # reuse a compiled program: pad with copies
+    batch = episodes if batch is None else max(int(batch), episodes)
+    pop = compile_population([genome] * batch, capacity=capacity)
+    d = ev.observation_size
+    norm = champion.get("normalizer")
+    if norm is None or not config.normalize:
+        mean, std = np.zeros(d), np.ones(d)
+    else:
+        mean, std = np.asarray(norm["mean"]), np.asarray(norm["std"])
+    res = ev.evaluate(
+        pop,
+        np.broadcast_to(mean.astype(np.float32), (batch, d)),
+        np.broadcast_to(std.astype(np.float32), (batch, d)),
+        (seed + np.arange(batch)).astype(np.uint32),
+        np.zeros(batch, bool),
+        int(config.episode_steps if max_steps is None else max_steps),
+    )
+    return np.where(res.diverged, np.nan, res.returns)[:episodes]

@@ -1,0 +1,280 @@
+"""``report(run_dirs, out_dir)``: the paper's figures and statistics for a set of runs.
+
+For every task found among the run directories (``config.json``'s ``task``), with the runs
+grouped by algorithm (``config.json``'s ``algorithm``; several runs of one algorithm are
+pooled as more trials), this writes into ``out_dir``:
+
+* ``<task>_fitness.png``: best fitness per generation, mean +/- std over trials (Figs. 4, 7, 10);
+* ``<task>_topology.png``: hidden nodes and links of each generation's best individual,
+  mean +/- std over trials (Figs. 5, 8, 11);
+* ``<task>_final.png``: the final-generation best fitness of every trial, box plot with the
+  trials as points (Figs. 6, 9, 12);
+* ``report.md``: per task, the runs (with a warning for an incomplete run or pooled runs whose
+  settings differ), a summary of the final best fitness per algorithm, the figures, and the
+  two-sided Mann-Whitney U tests between every pair of algorithms with Bonferroni correction
+  (factor = number of pairs) at ``alpha`` (0.05 in the paper);
+* ``report.json``: the same numbers for programs.
+
+``<task>`` is the task name in lower case (``halfcheetah-v5``). A directory without a
+``history.csv`` is searched one level down, so the output folder of
+``mbeann_jax.experiment.experiment`` (``out/<algorithm>/``) can be passed as a single directory.
+
+Example:
+    >>> rep = report(["runs/exp"], "runs/exp/report")           # doctest: +SKIP
+    >>> print(rep.markdown_path.read_text())                     # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mbeann_jax import plot
+from mbeann_jax.history_io import RunData, load_run
+from mbeann_jax.stats import ComparisonTable, pairwise_mann_whitney
+
+
+@dataclasses.dataclass
+class Report:
+    """What :func:`report` wrote.
+
+    Attributes:
+        out_dir: the output directory.
+        markdown_path: ``out_dir / "report.md"``.
+        json_path: ``out_dir / "report.json"``.
+        figures: task -> {"fitness", "topology", "final"} -> PNG path.
+        tables: task -> the pairwise comparison (None with a single algorithm).
+        final: task -> algorithm -> final best fitness of each trial.
+        runs: task -> algorithm -> the run directories pooled.
+    """
+
+    out_dir: Path
+    markdown_path: Path
+    json_path: Path
+    figures: dict[str, dict[str, Path]]
+    tables: dict[str, ComparisonTable | None]
+    final: dict[str, dict[str, np.ndarray]]
+    runs: dict[str, dict[str, list[Path]]]
+
+
+def task_slug(task: str) -> str:
+    """File-name form of a task name (``HalfCheetah-v5`` -> ``halfcheetah-v5``).
+
+    Args:
+        task: the task name.
+
+    Returns:
+        Lower case, anything but letters, digits, ``-``, ``_`` and ``.`` replaced by ``-``.
+    """
+    return re.sub(r"[^a-z0-9_.-]+", "-", task.lower()).strip("-") or "task"
+
+
+def find_run_dirs(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
+    """Expand the given paths into run directories (those holding a ``history.csv``).
+
+    A path that is a run directory is kept; otherwise its immediate subdirectories that are run
+    directories are taken (sorted by name).
+
+    Args:
+        paths: run directories or folders of run directories.
+
+    Returns:
+        The run directories, without duplicates, in the given order.
+
+    Raises:
+        FileNotFoundError: if a path does not exist or holds no run directory.
+    """
+    out: list[Path] = []
+    for p in paths:
+        path = Path(p)
+        if not path.exists():
+            raise FileNotFoundError(f"{path} does not exist")
+        if (path / "history.csv").exists():
+            found = [path]
+        else:
+            found = sorted(d for d in path.iterdir() if d.is_dir() and (d / "history.csv").exists())
+            if not found:
+                raise FileNotFoundError(
+                    f"{path} is not a run directory (no history.csv) and holds none"
+                )
+        for d in found:
+            if d.resolve() not in {o.resolve() for o in out}:
+                out.append(d)
+    return out
+
+
+def _summary_rows(final: dict[str, np.ndarray]) -> list[str]:
+    lines = [
+        "| algorithm | trials | mean | std | median | min | max |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for alg, v in final.items():
+        lines.append(
+            f"| {plot.label_of(alg)} | {v.size} | {np.mean(v):.2f} | {np.std(v):.2f} | "
+            f"{np.median(v):.2f} | {np.min(v):.2f} | {np.max(v):.2f} |"
+        )
+    return lines
+
+
+_BOOKKEEPING = {"checkpoint_every", "keep_checkpoints", "save_generation_champions", "chunk_steps"}
+
+
+def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
+    """Notes about runs that should not be compared or pooled as they are.
+
+    Args:
+        algorithm: the algorithm's name (for the messages).
+        runs: the runs of that algorithm on one task.
+
+    Returns:
+        One sentence per problem: a run that has not reached its configured number of
+        generations, or pooled runs whose settings differ (bookkeeping settings such as the
+        checkpoint interval are ignored).
+    """
+    notes = []
+    for r in runs:
+        cfg = r.config.get("config", r.config)
+        want = cfg.get("generations")
+        last = r.history["generation"].max() + 1 if r.history["generation"].size else 0
+        if isinstance(want, int) and last < want:
+            notes.append(
+                f"{plot.label_of(algorithm)}: `{r.path}` is incomplete ({last} of {want} "
+                "generations); its final values are those of its last generation."
+            )
+    if len(runs) > 1:
+        cfgs = [r.config.get("config", r.config) for r in runs]
+        keys = sorted(set().union(*cfgs) - _BOOKKEEPING)
+        differ = [k for k in keys if any(c.get(k) != cfgs[0].get(k) for c in cfgs[1:])]
+        if differ:
+            notes.append(
+                f"{plot.label_of(algorithm)}: the pooled runs differ in {', '.join(differ)}."
+            )
+    return notes
+
+
+def report(
+    run_dirs: Sequence[str | os.PathLike[str]] | str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    alpha: float = 0.05,
+    dpi: int = 110,
+) -> Report:
+    """Write the paper's figures and the Mann-Whitney U tables for a set of runs.
+
+    Args:
+        run_dirs: run directories (or folders of run directories, see :func:`find_run_dirs`).
+        out_dir: where to write the PNG files, ``report.md`` and ``report.json``.
+        alpha: significance level of the Bonferroni-corrected tests.
+        dpi: figure resolution.
+
+    Returns:
+        A :class:`Report` describing the files and the numbers.
+
+    Raises:
+        FileNotFoundError: if a run directory is missing.
+        ValueError: if a run's history is empty.
+    """
+    import matplotlib.pyplot as plt
+
+    if isinstance(run_dirs, (str, os.PathLike)):
+        run_dirs = [run_dirs]
+    dirs = find_run_dirs(run_dirs)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    by_task: dict[str, dict[str, list[RunData]]] = {}
+    for d in dirs:
+        run = load_run(d)
+        if run.history["generation"].size == 0:
+            raise ValueError(f"{d}/history.csv has no rows yet")
+        by_task.setdefault(run.task, {}).setdefault(run.algorithm, []).append(run)
+
+    figures: dict[str, dict[str, Path]] = {}
+    tables: dict[str, ComparisonTable | None] = {}
+    finals: dict[str, dict[str, np.ndarray]] = {}
+    runs_used: dict[str, dict[str, list[Path]]] = {}
+    md = ["# Results", ""]
+    js: dict[str, Any] = {"alpha": alpha, "tasks": {}}
+    for task in sorted(by_task):
+        groups = plot.group_runs({a: list(rs) for a, rs in by_task[task].items()})
+        slug = task_slug(task)
+        figs: dict[str, Path] = {}
+
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        plot.plot_fitness(groups, ax=ax, title=f"{task}: best fitness")
+        figs["fitness"] = plot.save_figure(fig, out / f"{slug}_fitness.png", dpi=dpi)
+
+        fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.2))
+        plot.plot_topology(groups, "best_hidden", ax=axes[0], title=f"{task}: hidden nodes")
+        plot.plot_topology(groups, "best_links", ax=axes[1], title=f"{task}: links")
+        fig.tight_layout()
+        figs["topology"] = plot.save_figure(fig, out / f"{slug}_topology.png", dpi=dpi)
+
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        plot.plot_final(groups, ax=ax, title=f"{task}: final best fitness per trial")
+        figs["final"] = plot.save_figure(fig, out / f"{slug}_final.png", dpi=dpi)
+        figures[task] = figs
+
+        final = plot.final_samples(groups)
+        finals[task] = final
+        labelled = {plot.label_of(a): v for a, v in final.items()}
+        table = pairwise_mann_whitney(labelled, alpha=alpha) if len(final) >= 2 else None
+        tables[task] = table
+        runs_used[task] = {a: [r.path for r in rs] for a, rs in by_task[task].items()}
+
+        md += [f"## {task}", ""]
+        md += [
+            "| algorithm | run directories | trials | generations |",
+            "| --- | --- | ---: | ---: |",
+        ]
+        for alg in groups:
+            rs = by_task[task][alg]
+            n_trials = sum(int(r.trials.size) for r in rs)
+            n_gen = max(int(r.generations.max()) + 1 for r in rs)
+            paths = ", ".join(f"`{r.path}`" for r in rs)
+            md.append(f"| {plot.label_of(alg)} | {paths} | {n_trials} | {n_gen} |")
+        notes = [n for alg in groups for n in run_warnings(alg, by_task[task][alg])]
+        if notes:
+            md += [""] + [f"> **Warning:** {n}" for n in notes]
+        md += ["", "Final best fitness (best of the final generation, one value per trial):", ""]
+        md += _summary_rows(final)
+        md += [""]
+        for key, caption in (
+            ("fitness", "best fitness per generation (mean and std over trials)"),
+            ("topology", "topology size of the best individual per generation"),
+            ("final", "final best fitness of each trial"),
+        ):
+            md.append(f"![{task}: {caption}]({figs[key].name})")
+            md.append("")
+        if table is None:
+            md += ["Only one algorithm: no pairwise test.", ""]
+        else:
+            md.append(table.to_markdown())
+        js["tasks"][task] = {
+            "runs": {a: [str(p) for p in ps] for a, ps in runs_used[task].items()},
+            "final_best": {a: v.tolist() for a, v in final.items()},
+            "figures": {k: p.name for k, p in figs.items()},
+            "tests": table.as_dicts() if table is not None else [],
+            "n_pairs": table.n_pairs if table is not None else 0,
+            "warnings": notes,
+        }
+
+    md_path = out / "report.md"
+    md_path.write_text("\n".join(md).rstrip() + "\n")
+    json_path = out / "report.json"
+    json_path.write_text(json.dumps(js, indent=2))
+    return Report(
+        out_dir=out,
+        markdown_path=md_path,
+        json_path=json_path,
+        figures=figures,
+        tables=tables,
+        final=finals,
+        runs=runs_used,
+    )

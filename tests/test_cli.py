@@ -1,0 +1,148 @@
+"""The mbeann-jax command line: run, resume, evaluate, errors; one end-to-end MJX run."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from mbeann_jax import cli
+
+
+@pytest.fixture(autouse=True)
+def _no_persistent_cache(monkeypatch):
+    monkeypatch.setenv("MBEANN_JAX_CACHE_DIR", "off")
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_run_resume_evaluate_on_the_toy_task(tmp_path, capsys):
+    out = tmp_path / "toy"
+    argv = [
+        "run",
+        "--task",
+        "PointReach-v0",
+        "--algorithm",
+        "split-mbeann-2",
+        "--trials",
+        "2",
+        "--population",
+        "6",
+        "--generations",
+        "3",
+        "--episode-steps",
+        "20",
+        "--chunk-steps",
+        "10",
+        "--elitism",
+        "1",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "trial 1: best fitness" in printed
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["config"]["p_node"] == pytest.approx(0.06)
+    assert cfg["config"]["elitism"] == 1 and cfg["seed"] == 3 and cfg["trials"] == 2
+    assert len(_rows(out / "history.csv")) == 6
+    assert cli.main(["resume", str(out), "--no-progress"]) == 0
+    assert len(_rows(out / "history.csv")) == 6
+    assert cli.main(["evaluate", str(out), "--episodes", "3"]) == 0
+    printed = capsys.readouterr().out
+    assert "no Gymnasium counterpart" in printed
+    assert "mjx mean return over 3 episodes" in printed
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--task", "Nope-v0", "--algorithm", "mbeann"], "unknown task"),
+        (
+            [
+                "run",
+                "--task",
+                "PointReach-v0",
+                "--algorithm",
+                "mbeann",
+                "--population",
+                "4",
+                "--tournament-size",
+                "5",
+            ],
+            "larger than the population",
+        ),
+        (
+            [
+                "run",
+                "--task",
+                "PointReach-v0",
+                "--algorithm",
+                "split-mbeann",
+                "--split-ratio",
+                "1.0",
+            ],
+            "group empty",
+        ),
+        (["run", "--task", "PointReach-v0", "--algorithm", "mbeann", "--p-link", "3"], "p_link"),
+        (["resume", "/nonexistent/run"], "no config.json"),
+    ],
+)
+def test_bad_input_exits_with_a_clear_message(argv, message, capsys):
+    assert cli.main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_unknown_algorithm_is_rejected_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["run", "--task", "Hopper-v5", "--algorithm", "neat"])
+    assert e.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_halfcheetah_end_to_end_with_gymnasium_replay(tmp_path, capsys):
+    # One MJX program set (reset + rollout) is compiled; `evaluate` reuses it in-process.
+    out = tmp_path / "cheetah"
+    argv = [
+        "run",
+        "--task",
+        "HalfCheetah-v5",
+        "--algorithm",
+        "split-mbeann",
+        "--trials",
+        "1",
+        "--population",
+        "4",
+        "--generations",
+        "2",
+        "--episode-steps",
+        "50",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--backend",
+        "mjx",
+    ]
+    assert cli.main(argv) == 0
+    rows = _rows(out / "history.csv")
+    assert len(rows) == 2 and all(int(r["env_steps"]) == 4 * 50 for r in rows)
+    assert (out / "champions" / "trial00_best.json").is_file()
+    capsys.readouterr()
+    assert cli.main(["evaluate", str(out), "--episodes", "2"]) == 0
+    printed = capsys.readouterr().out
+    gym = [line for line in printed.splitlines() if line.startswith("gymnasium mean return")]
+    mjx = [line for line in printed.splitlines() if line.startswith("mjx mean return")]
+    assert len(gym) == 1 and len(mjx) == 1
+    gym_value, mjx_value = float(gym[0].split()[-1]), float(mjx[0].split()[-1])
+    assert abs(gym_value) < 100 and abs(mjx_value) < 100
+    # The native backend's exact re-check runs Gymnasium's physics on the same reset seeds.
+    native = [line for line in printed.splitlines() if line.startswith("native mujoco")]
+    assert len(native) == 1 and float(native[0].split()[-1]) == gym_value
+    assert int(rows[-1]["compiles"]) == 2  # reset + rollout, nothing recompiled

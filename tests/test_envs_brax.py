@@ -1,0 +1,45 @@
+"""The MJX tasks inside brax: its registry, its training wrappers and its ES trainer."""
+
+from __future__ import annotations
+
+import _envs_jobs
+import jax
+import jax.numpy as jnp
+import pytest
+from brax import envs as brax_envs
+from brax.envs.wrappers import training as brax_training
+
+import envs
+from envs.mjx_env import MjxLocomotionEnv
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _jobs() -> None:
+    _envs_jobs.start_all()
+
+
+def test_registered_with_brax() -> None:
+    envs.make("Hopper-v5")  # importing envs.mjx_env registers the tasks
+    env = brax_envs.get_environment("Hopper-v5", ctrl_cost_weight=0.01)
+    assert isinstance(env, MjxLocomotionEnv) and env.rules.options["ctrl_cost_weight"] == 0.01
+    for name in ("HalfCheetah-v5", "Walker2d-v5"):
+        assert name in brax_envs._envs
+
+
+def test_brax_training_wrappers_keep_structure() -> None:
+    env = brax_training.wrap(envs.make("Walker2d-v5"), episode_length=10, action_repeat=1)
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    state = jax.eval_shape(env.reset, keys)
+    after = jax.eval_shape(env.step, state, jnp.zeros((3, 6)))
+    assert jax.tree.structure(state) == jax.tree.structure(after)
+    assert state.obs.shape == (3, 17)
+    assert {"truncation", "steps", "diverged"} <= set(after.info)
+
+
+def test_brax_es_trainer_runs() -> None:
+    res = _envs_jobs.result("es")
+    assert res["action_shape"] == [6]
+    assert len(res["progress"]) >= 2  # evaluated before and after training
+    rewards = [r for _, r in res["progress"]]
+    assert all(abs(r) < 1e3 for r in rewards)  # finite, sane 8-step HalfCheetah returns
+    assert res["progress"][-1][0] > 0  # it did take environment steps

@@ -1,0 +1,228 @@
+"""Tests of the host network and the batched evaluator (on the toy task: no MJX compile)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbeann_jax import phenotype, presets
+from mbeann_jax.evaluation import (
+    get_evaluator,
+    make_env,
+    make_evaluator,
+    network_step_fixed_order,
+)
+from mbeann_jax.host_network import HostNetwork
+
+MAX_STEPS = 40
+
+
+# The same evaluator settings (and batch shapes) as tests/test_evolution.py, so that the
+# cached evaluator's compiled programs are shared within a pytest session.
+DIVERGE_OPTIONS = {"nan_radius": 0.45, "arena": 100.0}
+
+
+@pytest.fixture(scope="module")
+def config():
+    return presets.paper("PointReach-v0", "split-mbeann", chunk_steps=10)
+
+
+@pytest.fixture(scope="module")
+def evaluator(config):
+    # A fresh evaluator (not the process-wide cache): its compile counts start at zero, whatever
+    # other test modules compiled before.
+    return make_evaluator(config.task, config)
+
+
+def _inputs(b, rng, d=6):
+    mean = rng.normal(size=(b, d)).astype(np.float32) * 0.3
+    std = rng.uniform(0.5, 2.0, size=(b, d)).astype(np.float32)
+    return mean, std
+
+
+def test_host_network_equals_phenotype_network_step(grown_toy_genomes):
+    genomes = grown_toy_genomes
+    assert max(g.n_hidden for g in genomes) >= 3  # recurrent hidden structure is exercised
+    pop = phenotype.compile_population(genomes)
+    host = HostNetwork(pop)
+    step = jax.jit(jax.vmap(phenotype.network_step))
+    state = jnp.zeros((len(genomes), pop.capacity), jnp.float32)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        x = rng.normal(size=(len(genomes), 6)).astype(np.float32)
+        state, y_dev = step(pop, state, jnp.asarray(x))
+        y_host = host.step(x)
+        np.testing.assert_allclose(y_host, np.asarray(y_dev), atol=2e-5)
+        np.testing.assert_allclose(host.values, np.asarray(state), atol=2e-5)
+    host.reset()
+    assert np.all(host.values == 0)
+
+
+def test_fixed_order_step_equals_phenotype_and_is_padding_invariant(grown_toy_genomes):
+    genomes = grown_toy_genomes
+    small = phenotype.compile_population(genomes)
+    large = phenotype.compile_population(genomes, capacity=small.capacity + 16)
+
+    def fixed(pop):
+        f = lambda w, b, m, s, x: network_step_fixed_order(w, b, m, 6, 2, s, x)  # noqa: E731
+        return jax.jit(jax.vmap(f))
+
+    ref = jax.jit(jax.vmap(phenotype.network_step))
+    n, big = small.capacity, large.capacity
+    s_ref = jnp.zeros((len(genomes), n))
+    s_small, s_large = jnp.zeros((len(genomes), n)), jnp.zeros((len(genomes), big))
+    f_small, f_large = fixed(small), fixed(large)
+    rng = np.random.default_rng(2)
+    for _ in range(15):
+        x = jnp.asarray(rng.normal(size=(len(genomes), 6)), jnp.float32)
+        s_ref, y_ref = ref(small, s_ref, x)
+        s_small, y_small = f_small(small.weights, small.bias, small.hidden_mask, s_small, x)
+        s_large, y_large = f_large(large.weights, large.bias, large.hidden_mask, s_large, x)
+        np.testing.assert_allclose(np.asarray(y_small), np.asarray(y_ref), atol=1e-5)
+        # Bitwise the same at another capacity: padding contributes exact zeros.
+        np.testing.assert_array_equal(np.asarray(y_small), np.asarray(y_large))
+        np.testing.assert_array_equal(np.asarray(s_small), np.asarray(s_large)[:, :n])
+
+
+def test_evaluation_is_padding_and_batch_invariant_and_compiles_once_per_shape(
+    evaluator, grown_toy_genomes
+):
+    genomes = grown_toy_genomes
+    b = len(genomes)
+    rng = np.random.default_rng(3)
+    mean, std = _inputs(b, rng)
+    seeds = rng.integers(0, 2**32, size=b, dtype=np.uint32)
+    rec = np.ones(b, bool)
+    small = phenotype.compile_population(genomes)
+    n0 = evaluator.n_compiles
+    r1 = evaluator.evaluate(small, mean, std, seeds, rec, MAX_STEPS)
+    n1 = evaluator.n_compiles
+    assert r1.compiled and n1 > n0 and r1.compile_seconds > 0
+    # A different population of the same (capacity, batch): no compile.
+    other = phenotype.compile_population(genomes[::-1])
+    r_other = evaluator.evaluate(other, mean[::-1], std[::-1], seeds[::-1], rec, MAX_STEPS)
+    assert not r_other.compiled and r_other.compile_seconds == 0.0
+    assert evaluator.n_compiles == n1
+    np.testing.assert_array_equal(r_other.returns, r1.returns[::-1])
+    # Larger capacity bucket: one compile (the rollout; the reset is per batch size only),
+    # and bitwise identical results.
+    large = phenotype.compile_population(genomes, capacity=small.capacity + 16)
+    r2 = evaluator.evaluate(large, mean, std, seeds, rec, MAX_STEPS)
+    assert evaluator.n_compiles == n1 + 1
+    assert (large.capacity, b) in evaluator.compiled_shapes()
+    for name in ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count"):
+        np.testing.assert_array_equal(getattr(r1, name), getattr(r2, name), err_msg=name)
+
+
+def _reference_rollout(config, genomes, mean, std, seeds, record, max_steps):
+    """Step-by-step loop with the same device functions; statistics in numpy float64."""
+    env = make_env(config.task, **config.env_kwargs())
+    pop = phenotype.compile_population(genomes)
+    f = lambda w, b, m, s, x: network_step_fixed_order(w, b, m, 6, 2, s, x)  # noqa: E731
+    net_step = jax.jit(jax.vmap(f))
+    env_step = jax.jit(jax.vmap(env.step))
+    state = jax.jit(jax.vmap(env.reset))(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
+    b = len(genomes)
+    net = jnp.zeros((b, pop.capacity))
+    alive = np.ones(b, bool)
+    ret = np.zeros(b)
+    length = np.zeros(b, int)
+    osum, osq, ocount = np.zeros((b, 6)), np.zeros((b, 6)), np.zeros(b)
+    for _ in range(max_steps):
+        obs = np.asarray(state.obs, np.float64)
+        x = np.clip((np.asarray(state.obs) - mean) / std, -5, 5).astype(np.float32)
+        net, y = net_step(pop.weights, pop.bias, pop.hidden_mask, net, jnp.asarray(x))
+        state = env_step(state, 2.0 * y - 1.0)
+        rec = alive & record
+        osum[rec] += obs[rec]
+        osq[rec] += obs[rec] ** 2
+        ocount[rec] += 1
+        ret[alive] += np.asarray(state.reward)[alive]
+        length[alive] += 1
+        alive &= np.asarray(state.done) == 0
+    return ret, length, osum, osq, ocount
+
+
+def test_statistics_and_returns_equal_numpy_reference(config, evaluator, grown_toy_genomes):
+    genomes = grown_toy_genomes
+    b = len(genomes)
+    rng = np.random.default_rng(4)
+    mean, std = _inputs(b, rng)
+    seeds = rng.integers(0, 2**32, size=b, dtype=np.uint32)
+    record = rng.random(b) < 0.5
+    assert 0 < record.sum() < b
+    res = evaluator.evaluate(
+        phenotype.compile_population(genomes), mean, std, seeds, record, MAX_STEPS
+    )
+    ret, length, osum, osq, ocount = _reference_rollout(
+        config, genomes, mean, std, seeds, record, MAX_STEPS
+    )
+    assert np.any(length < MAX_STEPS) and np.any(length == MAX_STEPS)  # terminations happen
+    np.testing.assert_array_equal(res.lengths, length)
+    np.testing.assert_allclose(res.returns, ret, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(res.obs_count, ocount)
+    np.testing.assert_allclose(res.obs_sum, osum, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(res.obs_sumsq, osq, rtol=1e-5, atol=1e-4)
+    assert np.all(res.obs_sum[~record] == 0) and np.all(res.obs_count[~record] == 0)
+    assert res.env_steps == int(length.sum())
+
+
+def _runaway_genomes(n):
+    """Genomes whose outputs saturate (biases +-1): the point runs off at full speed."""
+    from mbeann_jax.genome import Genome
+
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(n):
+        g = Genome.initial(6, 2, rng)
+        g.node_bias[6:] = rng.choice([-1.0, 1.0], size=2)
+        out.append(g)
+    return out
+
+
+def test_divergent_episodes_are_flagged_and_the_loop_exits_early(config):
+    cfg = config.replace(env_options=DIVERGE_OPTIONS)
+    ev = get_evaluator(cfg.task, cfg)
+    genomes = _runaway_genomes(8)
+    b = len(genomes)
+    max_steps = 200
+    res = ev.evaluate(
+        phenotype.compile_population(genomes),
+        np.zeros((b, 6)),
+        np.ones((b, 6)),
+        np.arange(b, dtype=np.uint32),
+        np.ones(b, bool),
+        max_steps,
+    )
+    assert res.diverged.all()
+    assert np.all(np.isfinite(res.returns))  # the diverging step's NaN reward is not added
+    assert np.all(np.isfinite(res.obs_sum)) and np.all(np.isfinite(res.obs_sumsq))
+    np.testing.assert_array_equal(res.obs_count, res.lengths)  # NaN observations never enter
+    # Every episode ended early, so the chunked loop stopped after the last one ended.
+    assert res.lengths.max() < 20
+    assert res.steps_run == cfg.chunk_steps * int(np.ceil(res.lengths.max() / cfg.chunk_steps))
+    assert res.steps_run < max_steps
+
+
+def test_bad_backend_and_shapes(config, evaluator, grown_toy_genomes):
+    with pytest.raises(ValueError, match="unknown backend"):
+        make_evaluator(config.task, config, backend="tpu")
+    pop = phenotype.compile_population(grown_toy_genomes)
+    b = len(grown_toy_genomes)
+    with pytest.raises(ValueError, match="norm_mean must have shape"):
+        evaluator.evaluate(
+            pop, np.zeros((b, 5)), np.ones((b, 6)), np.zeros(b, np.uint32), np.ones(b, bool), 5
+        )
+    wrong = phenotype.compile_population(_wrong_size_genomes())
+    with pytest.raises(ValueError, match="inputs"):
+        evaluator.evaluate(
+            wrong, np.zeros((1, 6)), np.ones((1, 6)), np.zeros(1, np.uint32), np.ones(1, bool), 5
+        )
+
+
+def _wrong_size_genomes():
+    from mbeann_jax.genome import Genome
+
+    return [Genome.initial(3, 2, np.random.default_rng(0))]

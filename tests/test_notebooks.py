@@ -1,0 +1,96 @@
+"""Both notebooks run top to bottom at CI scale (nbclient, python3 kernel) and show their figures.
+
+The kernel inherits ``MBEANN_NOTEBOOK_SCALE=ci`` and ``MBEANN_NOTEBOOK_OUT`` (a temporary
+folder) from this process; rendering uses OSMesa when there is no display (CI installs
+libosmesa6 and sets ``MUJOCO_GL=osmesa``). A cell that raises fails the test.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+NAMES = ["01_quickstart.ipynb", "02_compare_algorithms.ipynb"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_committed_without_outputs(name: str) -> None:
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    nbformat.validate(nb)
+    assert nb.metadata["kernelspec"]["name"] == "python3"
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            assert cell.outputs == [] and cell.execution_count is None, cell.source[:60]
+    source = "\n".join(c.source for c in nb.cells)
+    assert "MBEANN_NOTEBOOK_SCALE" in source
+    # Plotting and drawing live in the library, not in the notebook.
+    assert "def " not in source
+
+
+def _execute(name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> nbformat.NotebookNode:
+    monkeypatch.setenv("MBEANN_NOTEBOOK_SCALE", "ci")
+    monkeypatch.setenv("MBEANN_NOTEBOOK_OUT", str(tmp_path / "runs"))
+    if not os.environ.get("DISPLAY"):
+        monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL") or "osmesa")
+        monkeypatch.setenv("PYOPENGL_PLATFORM", os.environ.get("PYOPENGL_PLATFORM") or "osmesa")
+    monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    client = NotebookClient(
+        nb,
+        timeout=600,
+        kernel_name="python3",
+        resources={"metadata": {"path": str(tmp_path)}},
+    )
+    client.execute()
+    return nb
+
+
+def _outputs(nb: nbformat.NotebookNode, marker: str) -> list[dict]:
+    cells = [c for c in nb.cells if c.cell_type == "code" and marker in c.source]
+    assert cells, f"no cell contains {marker!r}"
+    return [o for c in cells for o in c.outputs]
+
+
+def _has(outputs: list[dict], mime: str) -> bool:
+    return any(mime in o.get("data", {}) for o in outputs)
+
+
+def _text(outputs: list[dict]) -> str:
+    parts = []
+    for o in outputs:
+        parts.append(o.get("text", ""))
+        for mime in ("text/plain", "text/markdown", "text/html"):
+            parts.append(str(o.get("data", {}).get(mime, "")))
+    return "\n".join(parts)
+
+
+def test_quickstart_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    nb = _execute("01_quickstart.ipynb", tmp_path, monkeypatch)
+    assert _has(_outputs(nb, "plot.plot_fitness"), "image/png")
+    assert _has(_outputs(nb, "plot.draw_network"), "image/png")
+    render_out = _outputs(nb, "render.episode_frames")
+    assert _has(render_out, "image/png")
+    assert "OpenGL backend:" in _text(render_out)
+    assert "frames; Gymnasium return" in _text(render_out)
+    assert _has(_outputs(nb, "frames_to_animation"), "text/html")
+    run_dir = tmp_path / "runs" / "01_quickstart" / "ci"
+    assert (run_dir / "history.csv").exists() and (run_dir / "champions").is_dir()
+
+
+def test_compare_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    nb = _execute("02_compare_algorithms.ipynb", tmp_path, monkeypatch)
+    assert _has(_outputs(nb, "plot.plot_fitness"), "image/png")
+    assert _has(_outputs(nb, "plot.plot_final"), "image/png")
+    table = _text(_outputs(nb, "rep.tables"))
+    assert "Bonferroni factor 6 (pairs)" in table
+    assert table.count("| MBEANN |") == 3  # MBEANN against each of the three others
+    out = tmp_path / "runs" / "02_compare_algorithms" / "ci" / "HalfCheetah-v5"
+    for alg in ("mbeann", "in-mbeann", "split-mbeann", "split-mbeann-2"):
+        assert (out / alg / "history.csv").exists()
+    assert (out / "report" / "report.md").exists()
+    assert (out / "report" / "halfcheetah-v5_final.png").exists()

@@ -1,0 +1,287 @@
+"""Tests of the OpenAI-ES baseline: fitness shaping, the strategy, the network mapping, a run."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbeann_jax import openai_es as oe
+from mbeann_jax.genome import Genome
+from mbeann_jax.history_io import load_champion, load_run
+from mbeann_jax.phenotype import compile_population
+
+TASK = "PointReach-v0"
+
+
+def numpy_centered_ranks(x: np.ndarray) -> np.ndarray:
+    """The evolution-strategies-starter's ``compute_centered_ranks`` (distinct values)."""
+    flat = x.ravel()
+    ranks = np.empty(flat.size, dtype=np.float64)
+    ranks[flat.argsort()] = np.arange(flat.size)
+    return (ranks.reshape(x.shape) / (x.size - 1) - 0.5).astype(np.float32)
+
+
+# ---------------------------------------------------------------------- fitness shaping
+
+
+def test_centered_ranks_match_numpy_reference():
+    rng = np.random.default_rng(0)
+    for size in (2, 7, 64):
+        x = rng.normal(size=size) * 100.0
+        got = np.asarray(oe.centered_ranks(jnp.asarray(x)))
+        np.testing.assert_allclose(got, numpy_centered_ranks(x), atol=1e-7)
+        assert got.min() == -0.5 and got.max() == 0.5
+    # Non-finite fitness ranks lowest; ties give a permutation of the same rank values.
+    got = np.asarray(oe.centered_ranks(jnp.array([1.0, jnp.nan, -jnp.inf, 2.0, 2.0])))
+    assert got[3:].max() == 0.5 and got[0] == 0.0 and set(got[1:3]) == {-0.5, -0.25}
+    with pytest.raises(ValueError, match="at least 2"):
+        oe.centered_ranks(jnp.zeros(1))
+
+
+# ---------------------------------------------------------------------- the strategy
+
+
+def quadratic(x: jax.Array, target: jax.Array) -> jax.Array:
+    return -jnp.sum((x - target) ** 2, axis=-1)
+
+
+def test_antithetic_gradient_points_uphill_on_a_quadratic():
+    dim = 10
+    target = jnp.linspace(-1.0, 1.0, dim)
+    theta = jnp.asarray(np.random.default_rng(4).normal(size=dim), jnp.float32)
+    es = oe.openai_es(pairs=500, sigma=0.02)
+
+    @jax.jit
+    def estimate(key):
+        noise, cand = es.ask(es.init(theta), key)
+        fitness = quadratic(cand, target)
+        swapped = fitness.reshape(-1, 2)[:, ::-1].reshape(-1)
+        g = oe.antithetic_gradient(noise, fitness)
+        return noise, cand, g, oe.antithetic_gradient(noise, swapped)
+
+    noise, cand, g, g_swapped = estimate(jax.random.PRNGKey(1))
+    # ask: interleaved antithetic pairs around theta.
+    assert noise.shape == (500, dim) and cand.shape == (1000, dim)
+    np.testing.assert_allclose(cand[0::2] - theta, 0.02 * noise, atol=1e-6)
+    np.testing.assert_allclose(cand[1::2] - theta, -0.02 * noise, atol=1e-6)
+    true = 2.0 * (target - theta)  # gradient of the fitness
+    cosine = float(g @ true / (jnp.linalg.norm(g) * jnp.linalg.norm(true)))
+    assert cosine > 0.8
+    # Swapping the members of every pair reverses the estimate.
+    np.testing.assert_allclose(g_swapped, -g, atol=1e-6)
+
+
+def test_es_solves_a_quadratic_and_l2_decay_acts_alone():
+    dim = 10
+    target = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, dim), jnp.float32)
+    es = oe.openai_es(pairs=20, sigma=0.05, learning_rate=0.05, l2_coeff=0.0)
+
+    def generation(state, key):
+        noise, cand = es.ask(state, key)
+        state, _ = es.tell(state, noise, quadratic(cand, target))
+        return state, None
+
+    state = es.init(jnp.zeros(dim))
+    start = float(jnp.linalg.norm(state.params - target))
+    keys = jax.random.split(jax.random.PRNGKey(3), 300)
+    state, _ = jax.jit(lambda s, k: jax.lax.scan(generation, s, k))(state, keys)
+    assert int(state.generation) == 300
+    assert float(jnp.linalg.norm(state.params - target)) < 0.1 * start
+
+    # Zero noise: no fitness signal, the loss gradient is l2_coeff * theta alone, and Adam's
+    # first step moves every parameter by lr against its sign.
+    es = oe.openai_es(pairs=4, l2_coeff=0.5, learning_rate=0.1)
+    state, info = jax.jit(es.tell)(es.init(jnp.full(3, 2.0)), jnp.zeros((4, 3)), jnp.arange(8.0))
+    assert float(info["grad_norm"]) == 0.0
+    np.testing.assert_allclose(state.params, 1.9, atol=1e-4)
+
+
+def test_strategy_rejects_bad_settings():
+    with pytest.raises(ValueError, match="pairs"):
+        oe.openai_es(pairs=0)
+    with pytest.raises(ValueError, match="sigma"):
+        oe.openai_es(pairs=2, sigma=0.0)
+    es = oe.openai_es(pairs=2)
+    state = es.init(jnp.zeros(3))
+    with pytest.raises(ValueError, match="fitness"):
+        es.tell(state, jnp.zeros((2, 3)), jnp.zeros(3))
+
+
+# ---------------------------------------------------------------------- the network
+
+
+@pytest.mark.parametrize("n_hidden", [0, 5])
+def test_params_to_population_equals_compiled_genome(n_hidden):
+    top = oe.FixedTopology(6, 2, n_hidden)
+    assert top.n_params == 6 * 2 + 6 * n_hidden + n_hidden * 2 + 2 + n_hidden
+    rng = np.random.default_rng(n_hidden)
+    params = rng.normal(size=(4, top.n_params)).astype(np.float32)
+    genomes = [oe.params_to_genome(top, p) for p in params]
+    for g in genomes:
+        g.validate()
+        assert (g.n_hidden, g.n_links, g.n_operons) == (n_hidden, top.n_links, top.n_operons)
+        assert Genome.from_json(json.loads(json.dumps(g.to_json()))).equals(g)
+    for capacity in (None, 48):
+        ref = compile_population(genomes, capacity=capacity)
+        pop = jax.jit(oe.params_to_population, static_argnums=(0, 2))(top, params, capacity)
+        assert (pop.n_inputs, pop.n_outputs, pop.capacity) == (6, 2, ref.capacity)
+        for field in ("weights", "bias", "hidden_mask"):
+            got, want = np.asarray(getattr(pop, field)), getattr(ref, field)
+            assert got.dtype == want.dtype and got.shape == want.shape
+            np.testing.assert_array_equal(got, want)
+    # A (K, M, D) batch maps to batch shape (K, M).
+    assert oe.params_to_population(top, params.reshape(2, 2, -1)).batch_shape == (2, 2)
+    with pytest.raises(ValueError, match="shape"):
+        oe.params_to_population(top, params[:, :-1])
+
+
+def test_init_params_layout():
+    top = oe.FixedTopology(17, 6, 8)
+    assert (top.n_links, top.n_params) == (286, 300)
+    p = oe.init_params(top, np.random.default_rng(0), hidden_init_scale=0.5)
+    w_ih = p[102:238].reshape(17, 8)
+    np.testing.assert_allclose(np.linalg.norm(w_ih, axis=0), 0.5, rtol=1e-5)
+    assert np.all(p[-8:] == 0) and np.abs(p[:102]).max() < 0.1
+
+
+# ---------------------------------------------------------------------- a run on the toy task
+
+
+@pytest.fixture(scope="module")
+def toy_run(tmp_path_factory):
+    """Two trials of 20 generations on PointReach-v0 (16 pairs), written to a run dir."""
+    # Larger steps than Salimans et al.'s (0.01, 0.02): the toy task needs big weights.
+    config = oe.preset(TASK, generations=20, learning_rate=0.05, sigma=0.05, calc_obstat_prob=0.1)
+    out = tmp_path_factory.mktemp("es") / "openai-es"
+    history = oe.run_openai_es(TASK, config, trials=2, seed=5, out=out)
+    return config, out, history
+
+
+def test_run_improves_fitness_on_the_toy_task(toy_run):
+    config, _, history = toy_run
+    assert config.pairs == 16 and config.episodes_per_generation == 33
+    mean = history.column("mean")
+    assert mean.shape == (2, 20)
+    first, last = mean[:, :3].mean(), mean[:, -3:].mean()
+    assert last > first + 5.0, (first, last)
+    assert np.all(np.isfinite(history.column("center")))
+    assert np.all(history.best_fitness >= history.column("best").max(axis=1))
+
+
+def test_run_directory_is_readable(toy_run):
+    config, out, history = toy_run
+    run = load_run(out)
+    assert (run.task, run.algorithm) == (TASK, "openai-es")
+    assert run.config["trials"] == 2 and run.config["network"]["n_params"] == 86
+    assert run.config["format"] == oe.RUN_FORMAT
+    assert oe.OpenAIESConfig.from_json(run.config["config"]) == config
+    h = run.history
+    for col in oe.HISTORY_COLUMNS:
+        assert col in h
+    assert len(h["generation"]) == 40
+    np.testing.assert_array_equal(h["best_links"], 76)
+    np.testing.assert_array_equal(h["best_hidden"], 8)
+    for k in range(2):
+        steps = h["env_steps"][h["trial"] == k]  # per generation, every episode counted
+        assert np.all(steps >= 33) and np.all(steps <= 33 * config.episode_steps)
+        np.testing.assert_array_equal(np.cumsum(steps), h["env_steps_total"][h["trial"] == k])
+    np.testing.assert_array_equal(h["n_diverged"], 0)
+    np.testing.assert_array_equal(
+        h["best_ever"],
+        np.maximum.accumulate(history.column("best"), 1).T.ravel(),  # rows: generation-major
+    )
+    np.testing.assert_allclose(h["best"], [r["best"] for r in history.rows])
+
+    champ = load_champion(out / "champions" / "trial01_best.json")
+    assert champ["algorithm"] == "openai-es" and champ["normalizer"] is not None
+    assert champ["fitness"] == pytest.approx(history.best_fitness[1])
+    top = history.topology
+    ref = compile_population([champ["genome"]])
+    pop = oe.params_to_population(top, history.best_params[1][None])
+    np.testing.assert_allclose(np.asarray(pop.weights), ref.weights, atol=1e-7)
+    assert (out / "champions" / "trial00_gen0019.json").exists()
+    final = load_champion(out / "champions" / "trial00_final_center.json")
+    np.testing.assert_allclose(
+        final["genome"].link_weight, history.params[0][: top.n_links], atol=1e-7
+    )
+    assert oe.env_steps_of_run(out, "max") == int(h["env_steps_total"].max())
+
+
+def test_run_status(toy_run, tmp_path):
+    config, out, _ = toy_run
+    assert oe.run_status(out, config, trials=2, seed=5) == "complete"
+    with pytest.raises(ValueError, match="seed"):
+        oe.run_status(out, config, trials=2, seed=6)
+    with pytest.raises(ValueError, match="generations"):
+        oe.run_status(out, config.replace(generations=21), trials=2, seed=5)
+    assert oe.run_status(tmp_path / "nothing", config, trials=2, seed=5) == "new"
+    cut = tmp_path / "cut"
+    shutil.copytree(out, cut)
+    lines = (cut / "history.csv").read_text().splitlines()
+    (cut / "history.csv").write_text("\n".join(lines[:-1]) + "\n")  # trial 1's last row lost
+    assert oe.run_status(cut, config, trials=2, seed=5) == "partial"
+
+
+def test_budget_stops_each_trial_after_crossing_it(toy_run):
+    config, _, history = toy_run
+    steps = history.column("env_steps_total")
+    budget = int(steps[1, 4]) - 1  # trial 1 crosses it in generation 4, trial 0 later or sooner
+    again = oe.run_openai_es(TASK, config, trials=2, seed=5, env_step_budget=budget)
+    for k in range(2):
+        rows = [r for r in again.rows if r["trial"] == k]
+        last = int(np.argmax(steps[k] >= budget))  # the generation that crosses the budget
+        assert [r["generation"] for r in rows] == list(range(last + 1))
+        # Deterministic: the same seed reproduces the unbudgeted run row for row.
+        np.testing.assert_array_equal(
+            [r["best"] for r in rows], history.column("best")[k, : last + 1]
+        )
+    assert [r["generation"] for r in again.rows if r["trial"] == 1][-1] == 4
+
+
+def test_trial_k_equals_a_single_trial_run_with_seed_plus_k(toy_run):
+    config, _, history = toy_run
+    single = oe.run_openai_es(TASK, config.replace(generations=4), trials=1, seed=6)
+    for g, row in enumerate(single.rows):
+        assert row["seed"] == 6 and row["env_steps"] == history.column("env_steps")[1, g]
+        assert row["env_steps_total"] == history.column("env_steps_total")[1, g]
+        assert row["best"] == pytest.approx(history.column("best")[1, g], abs=1e-4)
+        assert row["center"] == pytest.approx(history.column("center")[1, g], abs=1e-4)
+
+
+def test_config_and_preset_validation():
+    cfg = oe.preset("HalfCheetah-v5")
+    assert (cfg.pairs, cfg.generations, cfg.sigma, cfg.learning_rate, cfg.l2_coeff) == (
+        100,
+        200,
+        0.02,
+        0.01,
+        0.005,
+    )
+    assert oe.preset("Hopper-v5", population=64).pairs == 32
+    from mbeann_jax import presets
+
+    mb = presets.paper(TASK, "in-mbeann", population=40, episode_steps=50, backend="mjx")
+    es = oe.from_mbeann_config(mb, sigma=0.05)
+    assert (es.pairs, es.generations, es.episode_steps, es.backend, es.sigma) == (
+        20,
+        mb.generations,
+        50,
+        "mjx",
+        0.05,
+    )
+    assert es.normalize and es.calc_obstat_prob == mb.calc_obstat_prob
+    with pytest.raises(ValueError, match="unknown OpenAI-ES setting"):
+        oe.from_mbeann_config(mb, p_node=0.1)
+    with pytest.raises(ValueError, match="unknown OpenAI-ES setting"):
+        oe.preset(TASK, popsize=3)
+    with pytest.raises(ValueError, match="sigma"):
+        cfg.replace(sigma=-1.0)
+    with pytest.raises(ValueError, match="unknown task"):
+        oe.OpenAIESConfig(task="Nope-v0", pairs=2, generations=1)
+    with pytest.raises(ValueError, match="task"):
+        oe.run_openai_es("Hopper-v5", oe.preset(TASK))

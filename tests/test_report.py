@@ -1,0 +1,174 @@
+"""``report`` on synthetic run directories, and a tiny resumable ``experiment`` end to end."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from mbeann_jax.history_io import load_run, read_history, write_history
+from mbeann_jax.report import find_run_dirs, report, task_slug
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _write_run(root: Path, task: str, algorithm: str, n_trials: int, n_gens: int, seed: int):
+    rng = np.random.default_rng(seed)
+    d = root / f"{task}-{algorithm}"
+    d.mkdir(parents=True)
+    cfg = {"format": "mbeann_jax.run", "config": {"task": task, "algorithm": algorithm}}
+    (d / "config.json").write_text(json.dumps({**cfg, "trials": n_trials, "seed": 0}))
+    rows: dict[str, list] = {c: [] for c in ("generation", "trial", "seed", "best", "mean")}
+    rows.update({c: [] for c in ("best_hidden", "best_links", "best_operons")})
+    for t in range(n_trials):
+        best = np.cumsum(rng.exponential(1.0 + seed, n_gens))
+        for g in range(n_gens):
+            for k, v in (("generation", g), ("trial", t), ("seed", t), ("best", best[g])):
+                rows[k].append(v)
+            rows["mean"].append(best[g] / 2)
+            rows["best_hidden"].append(g // 2)
+            rows["best_links"].append(33 + g)
+            rows["best_operons"].append(1 + g // 4)
+    write_history(d / "history.csv", rows)
+    return d
+
+
+def _table_rows(md: str, section: str) -> list[list[str]]:
+    body = md.split(f"## {section}")[1].split("\n## ")[0]
+    rows = []
+    for line in body.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and len(cells) == 10 and cells[0] not in ("A", "---"):
+            rows.append(cells)
+    return rows
+
+
+def test_report_synthetic(tmp_path: Path) -> None:
+    algs = ["split-mbeann", "mbeann", "in-mbeann"]
+    dirs = [_write_run(tmp_path / "runs", "Hopper-v5", a, 7, 5, i) for i, a in enumerate(algs)]
+    other = _write_run(tmp_path / "runs", "Walker2d-v5", "mbeann", 3, 4, 9)
+    rep = report([*dirs, other], tmp_path / "out")
+
+    assert set(rep.figures) == {"Hopper-v5", "Walker2d-v5"}
+    for task, figs in rep.figures.items():
+        for kind in ("fitness", "topology", "final"):
+            assert figs[kind] == tmp_path / "out" / f"{task_slug(task)}_{kind}.png"
+            assert figs[kind].read_bytes()[:8] == PNG
+    md = rep.markdown_path.read_text()
+    assert "Bonferroni factor 3 (pairs)" in md
+    assert "Only one algorithm: no pairwise test." in md.split("## Walker2d-v5")[1]
+    assert "![Hopper-v5: final best fitness of each trial](hopper-v5_final.png)" in md
+
+    # The table's p-values are scipy's on the final-generation best of each trial.
+    finals = {a: load_run(d).final_best() for a, d in zip(algs, dirs, strict=True)}
+    label = {"mbeann": "MBEANN", "in-mbeann": "IN-MBEANN", "split-mbeann": "SPLIT-MBEANN"}
+    rows = _table_rows(md, "Hopper-v5")
+    assert [(r[0], r[1]) for r in rows] == [
+        ("MBEANN", "IN-MBEANN"),
+        ("MBEANN", "SPLIT-MBEANN"),
+        ("IN-MBEANN", "SPLIT-MBEANN"),
+    ]
+    inverse = {v: k for k, v in label.items()}
+    for r in rows:
+        a, b = inverse[r[0]], inverse[r[1]]
+        p = float(scipy.stats.mannwhitneyu(finals[a], finals[b], alternative="two-sided").pvalue)
+        assert float(r[7]) == pytest.approx(p, rel=1e-3, abs=1e-4)
+        assert float(r[8]) == pytest.approx(min(1.0, 3 * p), rel=1e-3, abs=1e-4)
+        assert r[9].startswith("yes") == (min(1.0, 3 * p) < 0.05)
+    js = json.loads(rep.json_path.read_text())
+    assert js["tasks"]["Hopper-v5"]["n_pairs"] == 3
+    np.testing.assert_allclose(js["tasks"]["Hopper-v5"]["final_best"]["mbeann"], finals["mbeann"])
+
+
+def test_find_run_dirs(tmp_path: Path) -> None:
+    a = _write_run(tmp_path / "exp", "Hopper-v5", "mbeann", 2, 2, 0)
+    b = _write_run(tmp_path / "exp", "Hopper-v5", "in-mbeann", 2, 2, 1)
+    (tmp_path / "exp" / "report").mkdir()
+    assert find_run_dirs([tmp_path / "exp"]) == sorted([a, b])
+    assert find_run_dirs([a, tmp_path / "exp"]) == [a, b]  # no duplicate, given order first
+    with pytest.raises(FileNotFoundError, match="holds none"):
+        find_run_dirs([tmp_path / "exp" / "report"])
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        find_run_dirs([tmp_path / "nope"])
+
+
+def test_experiment_resume_and_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """2 algorithms x 2 trials x 3 generations on the native MuJoCo backend, interrupted once."""
+    from mbeann_jax.experiment import experiment
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its MUJOCO_LOG.TXT into the working directory
+
+    out = tmp_path / "exp"
+    settings = dict(
+        population=6,
+        generations=3,
+        episode_steps=30,
+        backend="mujoco",
+        checkpoint_every=1,
+        save_generation_champions=False,
+    )
+    algs = ["mbeann", "split-mbeann"]
+    first = experiment("HalfCheetah-v5", algs, trials=2, out=out, stop_after=1, **settings)
+    assert first.actions == {"mbeann": "ran", "split-mbeann": "ran"}
+    assert first.status == {"mbeann": "partial", "split-mbeann": "partial"}
+    assert not first.complete
+    assert read_history(out / "mbeann" / "history.csv")["generation"].max() == 0
+
+    second = experiment("HalfCheetah-v5", algs, trials=2, out=out, **settings)
+    assert second.actions == {"mbeann": "resumed", "split-mbeann": "resumed"}
+    assert second.complete
+    third = experiment("HalfCheetah-v5", "mbeann,split-mbeann", trials=2, out=out, **settings)
+    assert third.actions == {"mbeann": "skipped", "split-mbeann": "skipped"}
+    record = json.loads((out / "experiment.json").read_text())
+    assert record["status"] == {"mbeann": "complete", "split-mbeann": "complete"}
+
+    for a in algs:
+        h = read_history(out / a / "history.csv")
+        assert sorted(set(zip(h["trial"].tolist(), h["generation"].tolist(), strict=True))) == [
+            (k, g) for k in range(2) for g in range(3)
+        ]
+        assert (out / a / "champions" / "trial01_best.json").exists()
+        cfg = json.loads((out / a / "config.json").read_text())["config"]
+        assert cfg["population"] == 6 and cfg["tournament_size"] == 2
+        assert cfg["step_size"] == 0.01  # the paper's HalfCheetah step size, not overridden
+
+    with pytest.raises(ValueError, match="population: 6 in the run, 8 requested"):
+        experiment("HalfCheetah-v5", ["mbeann"], trials=2, out=out, **{**settings, "population": 8})
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        experiment("HalfCheetah-v5", ["neat"], trials=2, out=out, **settings)
+
+    rep = report([out], out / "report")
+    md = rep.markdown_path.read_text()
+    assert "## HalfCheetah-v5" in md and "Bonferroni factor 1 (pairs)" in md
+    rows = _table_rows(md, "HalfCheetah-v5")
+    assert len(rows) == 1 and (rows[0][0], rows[0][1]) == ("MBEANN", "SPLIT-MBEANN")
+    assert (rows[0][2], rows[0][3]) == ("2", "2")
+    fa = load_run(out / "mbeann").final_best()
+    fb = load_run(out / "split-mbeann").final_best()
+    p = float(scipy.stats.mannwhitneyu(fa, fb, alternative="two-sided").pvalue)
+    assert float(rows[0][7]) == pytest.approx(p, rel=1e-3)
+    for kind in ("fitness", "topology", "final"):
+        assert rep.figures["HalfCheetah-v5"][kind].read_bytes()[:8] == PNG
+    assert re.search(r"\| MBEANN \| `[^`]*mbeann` \| 2 \| 3 \|", md)
+
+
+def test_report_warns_about_incomplete_and_mixed_runs(tmp_path: Path) -> None:
+    a = _write_run(tmp_path / "runs", "Hopper-v5", "mbeann", 3, 4, 0)
+    b = _write_run(tmp_path / "runs2", "Hopper-v5", "mbeann", 3, 4, 1)
+    for d, population in ((a, 10), (b, 20)):
+        data = json.loads((d / "config.json").read_text())
+        data["config"].update(generations=4 if d == a else 9, population=population)
+        data["config"]["checkpoint_every"] = population  # bookkeeping: not a difference
+        (d / "config.json").write_text(json.dumps(data))
+    rep = report([a, b], tmp_path / "out")
+    md = rep.markdown_path.read_text()
+    assert f"`{b}` is incomplete (4 of 9 generations)" in md
+    assert f"`{a}` is incomplete" not in md
+    assert "the pooled runs differ in generations, population." in md
+    js = json.loads(rep.json_path.read_text())
+    assert len(js["tasks"]["Hopper-v5"]["warnings"]) == 2
+    assert rep.final["Hopper-v5"]["mbeann"].size == 6  # pooled trials
