@@ -58,30 +58,14 @@ from mbeann_jax import checkpoint as ckpt
 from mbeann_jax.config import Config
 from mbeann_jax.evaluation import EvalResult, Evaluator, get_evaluator
 from mbeann_jax.genome import Genome
+from mbeann_jax.history_io import HISTORY_COLUMNS as DOCUMENTED_COLUMNS
 from mbeann_jax.mutation import mutate_population
 from mbeann_jax.normalizer import RunningStat, usable_episodes
 from mbeann_jax.phenotype import compile_population
 from mbeann_jax.selection import clean_fitness, elites, tournament
 
 HISTORY_COLUMNS: tuple[str, ...] = (
-    "generation",
-    "trial",
-    "seed",
-    "best",
-    "mean",
-    "std",
-    "min",
-    "best_hidden",
-    "best_links",
-    "best_operons",
-    "mean_hidden",
-    "mean_links",
-    "mean_operons",
-    "env_steps",
-    "time_eval",
-    "time_host",
-    "time_compile",
-    "time_transfer",
+    *DOCUMENTED_COLUMNS,
     "n_diverged",
     "best_ever",
     "capacity",

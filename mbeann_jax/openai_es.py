@@ -98,6 +98,7 @@ import numpy as np
 import optax
 
 from mbeann_jax.genome import ROLE_HIDDEN, ROLE_INPUT, ROLE_OUTPUT, Genome
+from mbeann_jax.history_io import HISTORY_COLUMNS as DOCUMENTED_COLUMNS
 from mbeann_jax.phenotype import Population, capacity_bucket
 
 ALGORITHM = "openai-es"
@@ -107,24 +108,7 @@ RUN_FORMAT = "mbeann_jax.openai_es_run"
 """``config.json``'s ``format``; the settings are under ``"config"`` as in ``evolution``'s."""
 
 HISTORY_COLUMNS: tuple[str, ...] = (
-    "generation",
-    "trial",
-    "seed",
-    "best",
-    "mean",
-    "std",
-    "min",
-    "best_hidden",
-    "best_links",
-    "best_operons",
-    "mean_hidden",
-    "mean_links",
-    "mean_operons",
-    "env_steps",
-    "time_eval",
-    "time_host",
-    "time_compile",
-    "time_transfer",
+    *DOCUMENTED_COLUMNS,
     "n_diverged",
     "best_ever",
     "center",
