@@ -62,8 +62,10 @@ blocks in order) instead of a ``matmul``. Padded slots sit at the end and only a
 blocks, so a network's outputs are bitwise the same at every capacity; a K-trial batch
 (possibly in a larger bucket) therefore reproduces K single-trial runs exactly. This is the
 same network as ``phenotype.network_step`` up to float rounding (tested). Episodes never
-interact, so (on the toy task and, as far as XLA keeps per-element arithmetic independent of
-the batch size, on MJX) the batch size does not change an episode either.
+interact, and every device's batch is padded to a multiple of :data:`LANE_MULTIPLE` episodes,
+so that no episode lands in the scalar remainder of an element-wise kernel (which XLA:CPU
+rounds differently from the vector body): the batch size and the device count then do not
+change an episode either (tested on the toy task with 1 and 4 devices).
 """
 
 from __future__ import annotations
@@ -487,6 +489,10 @@ def select_devices(devices: int | None) -> list[Any]:
     return list(local[:devices])
 
 
+LANE_MULTIPLE = 16
+"""Episodes per device are padded to a multiple of this (see :meth:`MJXEvaluator.padded_batch`)."""
+
+
 def pad_batch(arrays: tuple[np.ndarray, ...], padded: int, record_index: int) -> tuple:
     """Pad batch-leading arrays to ``padded`` rows by repeating their last row.
 
@@ -568,16 +574,21 @@ class MJXEvaluator:
         return len(self.devices)
 
     def padded_batch(self, batch: int) -> int:
-        """``batch`` rounded up to a multiple of the device count.
+        """``batch`` rounded up to a multiple of ``LANE_MULTIPLE`` x the device count.
+
+        Every device's shard is a whole number of SIMD-width blocks, so no episode falls into
+        the remainder loop of an element-wise kernel, whose rounding can differ from the
+        vectorised body by an ulp: a network's episode is then computed the same way at every
+        batch size and device count.
 
         Args:
             batch: number of episodes B.
 
         Returns:
-            The batch size the programs run (B itself on one device).
+            The batch size the programs run.
         """
-        d = self.n_devices
-        return -(-int(batch) // d) * d
+        unit = self.n_devices * LANE_MULTIPLE
+        return -(-int(batch) // unit) * unit
 
     def placement(self) -> dict[str, Any]:
         """Where the last :meth:`evaluate` call put its device arrays.
@@ -647,7 +658,7 @@ class MJXEvaluator:
 
         Args:
             capacity: node capacity N.
-            batch: number of episodes B (rounded up to a multiple of the device count).
+            batch: number of episodes B (padded as :meth:`padded_batch` says).
 
         Returns:
             ``(reset, rollout, compile seconds spent in this call)``.
@@ -697,7 +708,7 @@ class MJXEvaluator:
     ) -> EvalResult:
         """Run one episode per network (see the module docstring for the contract).
 
-        With several devices the batch is padded to a multiple of the device count (copies
+        The batch is padded to a multiple of ``LANE_MULTIPLE`` x the device count (copies
         of the last episode, not recorded), sharded along the mesh axis ``"batch"`` and the
         results are cut back to B.
 

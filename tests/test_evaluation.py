@@ -111,7 +111,7 @@ def test_evaluation_is_padding_and_batch_invariant_and_compiles_once_per_shape(
     large = phenotype.compile_population(genomes, capacity=small.capacity + 16)
     r2 = evaluator.evaluate(large, mean, std, seeds, rec, MAX_STEPS)
     assert evaluator.n_compiles == n1 + 1
-    assert (large.capacity, b) in evaluator.compiled_shapes()
+    assert (large.capacity, evaluator.padded_batch(b)) in evaluator.compiled_shapes()
     for name in ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count"):
         np.testing.assert_array_equal(getattr(r1, name), getattr(r2, name), err_msg=name)
 

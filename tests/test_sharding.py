@@ -114,10 +114,10 @@ def test_evaluator_key_depends_on_devices_for_mjx_only():
 def test_sharded_run_equals_single_device_run_and_is_placed_on_four_devices():
     # Two single-device references. (1) ``PerShard``: the batch cut into the same 4 padded
     # shards, each evaluated by the 1-device evaluator: every device of the sharded program
-    # must compute exactly this, bitwise, so the run histories must be equal. (2) The plain
-    # 1-device run: XLA:CPU's elementwise code depends on the array length (vector body vs
-    # scalar tail; measured for exp and norm, 1 ulp), so only the first generation (same
-    # genomes) is compared, to float32 rounding.
+    # must compute exactly this, bitwise. (2) The plain 1-device run: XLA:CPU's elementwise
+    # code rounds the vector body and the scalar tail differently (1 ulp, measured for exp and
+    # norm), so the evaluator pads every device's shard to a multiple of 16 episodes; then the
+    # plain run's history must be bitwise the sharded one's too.
     code = f"""
         import dataclasses, json
         import jax
@@ -193,9 +193,11 @@ def test_sharded_run_equals_single_device_run_and_is_placed_on_four_devices():
     res = json.loads(
         _python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}, timeout=150)
     )
-    for name, batch, padded in (("even", 8, 8), ("uneven", 10, 12)):
+    # Batches are padded to 16 episodes per device (LANE_MULTIPLE): 8 and 10 -> 64 on 4 devices.
+    for name, batch, padded in (("even", 8, 64), ("uneven", 10, 64)):
         r = res[name]
         assert r["same"], f"{name}: sharded history differs from the per-shard single-device one"
+        assert r["plain_same"], f"{name}: sharded history differs from the 1-device run"
         assert r["rows"] == 6
         (best4, best1), (links4, links1) = r["gen0_best"], r["gen0_links"]
         assert best4 == pytest.approx(best1, rel=1e-5, abs=1e-5)
