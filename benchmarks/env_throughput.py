@@ -21,11 +21,15 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from machine_info import cpu_model  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TASKS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -38,13 +42,7 @@ def machine_info() -> dict[str, Any]:
     import mujoco
     from mujoco import mjx
 
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as f:
-            names = [ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")]
-        cpu = names[0] if names else cpu
-    except OSError:
-        pass
+    cpu = cpu_model()
     device = jax.devices()[0]
     return {
         "platform": device.platform,

@@ -36,7 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -49,20 +49,15 @@ from mbeann_jax import presets
 from mbeann_jax.evaluation import get_evaluator
 from mbeann_jax.evolution import initial_state, run_generation
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from machine_info import cpu_model  # noqa: E402
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def _machine() -> dict[str, Any]:
     dev = jax.devices()[0]
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    cpu = cpu_model()
     import mujoco
 
     return {

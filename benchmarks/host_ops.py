@@ -38,18 +38,11 @@ from mbeann_jax.genome import Genome
 from mbeann_jax.mutation import MutationConfig, mutate_population
 from mbeann_jax.phenotype import compile_population
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from machine_info import cpu_model  # noqa: E402
+
 RESULTS = Path(__file__).resolve().parent / "results" / "host_ops.json"
 PYMBEANN_MS_PER_GENOME = 1.2
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def grow_population(
@@ -162,7 +155,7 @@ def run(
     result = {
         "benchmark": "host_ops",
         "machine": {
-            "cpu": _cpu_model(),
+            "cpu": cpu_model(),
             "cores": os.cpu_count(),
             "load_average": list(os.getloadavg()),
             "python": sys.version.split()[0],
