@@ -236,12 +236,20 @@ def mutate_parameters(genome: Genome, config: MutationConfig, rng: np.random.Gen
 # ---------------------------------------------------------------------- add-node
 
 
+def _selected_operons(n_ops: int, p: float, rng: np.random.Generator) -> list[int]:
+    """The operons a topology mutation acts on: each of ``n_ops`` with probability ``p``.
+
+    One uniform draw per operon, always ``n_ops`` of them, so the generator advances the same
+    way whichever operons are picked.
+    """
+    u = rng.random(n_ops).tolist()
+    return [op for op in range(n_ops) if u[op] < p]
+
+
 def _add_node(g: Genome, config: MutationConfig, rng: np.random.Generator) -> None:
     """Add-node on ``g``; replaces arrays (never writes into existing ones)."""
     n_ops = g.next_operon_id
-    p = config.node_probability(n_ops)
-    u = rng.random(n_ops).tolist()
-    selected = [op for op in range(n_ops) if u[op] < p]
+    selected = _selected_operons(n_ops, config.node_probability(n_ops), rng)
     if not selected:
         return
     remove: list[int] = []
@@ -424,9 +432,7 @@ def _append(a: np.ndarray, values: list) -> np.ndarray:
 def _add_link(g: Genome, config: MutationConfig, rng: np.random.Generator) -> None:
     """Add-link on ``g``; replaces arrays (never writes into existing ones)."""
     n_ops = g.next_operon_id
-    p = config.link_probability(n_ops)
-    u = rng.random(n_ops).tolist()
-    selected = [op for op in range(n_ops) if u[op] < p]
+    selected = _selected_operons(n_ops, config.link_probability(n_ops), rng)
     if not selected:
         return
     n_in, n_out = g.n_inputs, g.n_outputs
