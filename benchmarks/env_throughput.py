@@ -12,12 +12,15 @@ which costs the same physics. Results go to `benchmarks/results/env_throughput_<
 
 Example (CPU here, then on the GPU):
     python benchmarks/env_throughput.py --batch-sizes 16,64 --steps 100
-    python benchmarks/env_throughput.py --batch-sizes 1024,4096,16384,65536 --steps 1000
+    python benchmarks/env_throughput.py --batch-sizes 1024,4096,16384,65536 --steps 100 \
+        --solvers 4/8,100/50:25 --repeats 1 --compile-workers 8
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import dataclasses
 import json
 import os
 import platform
@@ -69,21 +72,29 @@ def _dist_version(name: str) -> str | None:
         return None
 
 
-def mjx_throughput(
-    task: str, batch: int, solver: tuple[int, int], steps: int, repeats: int, precision: str
-) -> dict[str, Any]:
-    """Compile and time one batched MJX rollout.
+@dataclasses.dataclass
+class CompiledRollout:
+    """One task/solver/batch configuration's compiled reset and rollout programs."""
 
-    Args:
-        task: task name.
-        batch: number of environments stepped together.
-        solver: `(solver_iterations, ls_iterations)`.
-        steps: environment steps per rollout.
-        repeats: timed runs (after one warm-up run).
-        precision: "float32" or "float64".
+    task: str
+    batch: int
+    solver: tuple[int, int]
+    steps: int
+    precision: str
+    reset: Any
+    rollout: Any
+    keys: Any
+    reset_compile_s: float
+    compile_s: float
 
-    Returns:
-        {"compile_s", "run_s" (best of the repeats), "env_steps_per_s", ...}.
+
+def compile_rollout(
+    task: str, batch: int, solver: tuple[int, int], steps: int, precision: str
+) -> CompiledRollout:
+    """Compile (ahead of time) one batched MJX reset and `steps`-step rollout.
+
+    Safe to call from several threads at once: XLA compiles outside the GIL, which is how
+    `run` compiles all the programs of a task concurrently.
     """
     import jax
     import jax.numpy as jnp
@@ -107,32 +118,110 @@ def mjx_throughput(
     t0 = time.perf_counter()
     reset = jax.jit(jax.vmap(env.reset)).lower(keys).compile()
     reset_compile = time.perf_counter() - t0
-    states = reset(keys)
+    states_shape = jax.eval_shape(jax.vmap(env.reset), keys)
     t0 = time.perf_counter()
-    run = jax.jit(rollout).lower(states).compile()
+    run = jax.jit(rollout).lower(states_shape).compile()
     compile_s = time.perf_counter() - t0
-    jax.block_until_ready(run(states))  # warm-up
+    return CompiledRollout(
+        task, batch, solver, steps, precision, reset, run, keys, reset_compile, compile_s
+    )
+
+
+def time_rollout(c: CompiledRollout, repeats: int) -> dict[str, Any]:
+    """Time a compiled rollout: one warm-up run, then the best of `repeats` timed runs."""
+    import jax
+
+    states = c.reset(c.keys)
+    jax.block_until_ready(c.rollout(states))  # warm-up
     times = []
+    out = None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = jax.block_until_ready(run(states))
+        out = jax.block_until_ready(c.rollout(states))
         times.append(time.perf_counter() - t0)
     best = min(times)
     return {
         "backend": "mjx",
-        "task": task,
-        "batch": batch,
-        "solver_iterations": solver[0],
-        "ls_iterations": solver[1],
-        "precision": precision,
-        "steps": steps,
-        "reset_compile_s": reset_compile,
-        "compile_s": compile_s,
+        "task": c.task,
+        "batch": c.batch,
+        "solver_iterations": c.solver[0],
+        "ls_iterations": c.solver[1],
+        "precision": c.precision,
+        "steps": c.steps,
+        "reset_compile_s": c.reset_compile_s,
+        "compile_s": c.compile_s,
         "run_s": best,
         "run_s_all": times,
-        "env_steps_per_s": batch * steps / best,
+        "env_steps_per_s": c.batch * c.steps / best,
         "finite": bool(np.isfinite(np.asarray(out[1])).all()),
     }
+
+
+def mjx_throughput(
+    task: str, batch: int, solver: tuple[int, int], steps: int, repeats: int, precision: str
+) -> dict[str, Any]:
+    """Compile and time one batched MJX rollout.
+
+    Args:
+        task: task name.
+        batch: number of environments stepped together.
+        solver: `(solver_iterations, ls_iterations)`.
+        steps: environment steps per rollout.
+        repeats: timed runs (after one warm-up run).
+        precision: "float32" or "float64".
+
+    Returns:
+        {"compile_s", "run_s" (best of the repeats), "env_steps_per_s", ...}.
+    """
+    return time_rollout(compile_rollout(task, batch, solver, steps, precision), repeats)
+
+
+def compile_task(
+    task: str,
+    batch_sizes: tuple[int, ...],
+    solvers: tuple[tuple[int, int, int], ...],
+    precision: str,
+    workers: int,
+) -> tuple[list[CompiledRollout], float]:
+    """Compile every (solver, batch) program of a task, `workers` at a time.
+
+    Returns:
+        The compiled rollouts (solver-major order) and the wall seconds all compiles took.
+    """
+    jobs = [(task, b, (s[0], s[1]), s[2], precision) for s in solvers for b in batch_sizes]
+    t0 = time.perf_counter()
+    if workers <= 1:
+        compiled = [compile_rollout(*j) for j in jobs]
+    else:
+        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+            compiled = list(pool.map(lambda j: compile_rollout(*j), jobs))
+    return compiled, time.perf_counter() - t0
+
+
+def parse_solvers(text: str, steps: int) -> tuple[tuple[int, int, int], ...]:
+    """Parse `"4/8,100/50:25"` into `((4, 8, steps), (100, 50, 25))`.
+
+    Each entry is `iterations/ls_iterations`, optionally `:steps` to give that solver its own
+    rollout length (the 100-iteration solver is an order of magnitude slower).
+    """
+    out = []
+    for item in text.split(","):
+        spec, _, own_steps = item.partition(":")
+        parts = spec.split("/")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            it, ls = int(parts[0]), int(parts[1])
+            n = int(own_steps) if own_steps else steps
+        except ValueError:
+            raise ValueError(
+                f"bad solver setting {item!r}: expected ITERATIONS/LS_ITERATIONS[:STEPS], "
+                "for example 4/8 or 100/50:25"
+            ) from None
+        if it < 1 or ls < 1 or n < 1:
+            raise ValueError(f"bad solver setting {item!r}: every number must be >= 1")
+        out.append((it, ls, n))
+    return tuple(out)
 
 
 def gym_throughput(task: str, steps: int) -> dict[str, Any]:
@@ -186,7 +275,7 @@ def native_throughput(task: str, batch: int, steps: int, threads: int) -> dict[s
 def run(
     tasks: tuple[str, ...] = TASKS,
     batch_sizes: tuple[int, ...] = (16, 64),
-    solvers: tuple[tuple[int, int], ...] = ((4, 8), (100, 50)),
+    solvers: tuple[tuple[int, ...], ...] = ((4, 8), (100, 50)),
     steps: int = 100,
     repeats: int = 3,
     precision: str = "float32",
@@ -194,14 +283,19 @@ def run(
     native_steps: int = 200,
     native_batch: int = 64,
     native_threads: int | None = None,
+    compile_workers: int = 1,
     out: str | Path | None = "default",
 ) -> dict[str, Any]:
     """Run the benchmark and return (and optionally write) its results.
 
+    The JSON file is rewritten after every measurement, so a run stopped by a time limit keeps
+    what it measured.
+
     Args:
         tasks: task names.
         batch_sizes: MJX batch sizes.
-        solvers: `(solver_iterations, ls_iterations)` settings.
+        solvers: `(solver_iterations, ls_iterations)` or `(..., steps)` settings; a third
+            number overrides `steps` for that solver.
         steps: environment steps per MJX rollout.
         repeats: timed MJX runs per configuration.
         precision: MJX precision.
@@ -209,30 +303,39 @@ def run(
         native_steps: native steps per task (0 skips it).
         native_batch: native batch size.
         native_threads: native threads (default: all cores).
+        compile_workers: programs of one task compiled concurrently (threads).
         out: JSON path, "default" for `results/env_throughput_<device>.json`, None for none.
 
     Returns:
-        {"machine": ..., "results": [one dict per measurement]}.
+        {"machine": ..., "compile_wall_s": {task: s}, "results": [one dict per measurement]}.
     """
     info = machine_info()
     threads = native_threads or os.cpu_count() or 1
+    full = tuple((s[0], s[1], s[2] if len(s) > 2 else steps) for s in solvers)
     results: list[dict[str, Any]] = []
-    for task in tasks:
-        for solver in solvers:
-            for batch in batch_sizes:
-                results.append(mjx_throughput(task, batch, solver, steps, repeats, precision))
-                _print_row(results[-1])
-        if gym_steps:
-            results.append(gym_throughput(task, gym_steps))
-            _print_row(results[-1])
-        if native_steps:
-            results.append(native_throughput(task, native_batch, native_steps, threads))
-            _print_row(results[-1])
-    report = {"machine": info, "results": results}
+    compile_wall: dict[str, float] = {}
+    report = {"machine": info, "compile_wall_s": compile_wall, "results": results}
+    path = None
     if out is not None:
         path = RESULTS / f"env_throughput_{info['platform']}.json" if out == "default" else out
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(report, indent=2))
+
+    def record(r: dict[str, Any]) -> None:
+        results.append(r)
+        _print_row(r)
+        if path is not None:
+            Path(path).write_text(json.dumps(report, indent=2))
+
+    for task in tasks:
+        compiled, wall = compile_task(task, batch_sizes, full, precision, compile_workers)
+        compile_wall[task] = wall
+        print(f"{task}: {len(compiled)} rollouts compiled in {wall:.1f} s wall", flush=True)
+        while compiled:  # pop, so each program's memory goes once it is measured
+            record(time_rollout(compiled.pop(0), repeats))
+        if gym_steps:
+            record(gym_throughput(task, gym_steps))
+        if native_steps:
+            record(native_throughput(task, native_batch, native_steps, threads))
     return report
 
 
@@ -251,7 +354,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--tasks", default=",".join(TASKS))
     p.add_argument("--batch-sizes", default="16,64")
-    p.add_argument("--solvers", default="4/8,100/50", help="iterations/ls_iterations,...")
+    p.add_argument(
+        "--solvers",
+        default="4/8,100/50",
+        help="iterations/ls_iterations[:steps],... (a :steps suffix sets that solver's length)",
+    )
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--precision", default="float32", choices=("float32", "float64"))
@@ -259,8 +366,15 @@ def main() -> None:
     p.add_argument("--native-steps", type=int, default=200)
     p.add_argument("--native-batch", type=int, default=64)
     p.add_argument("--native-threads", type=int, default=None)
+    p.add_argument(
+        "--compile-workers", type=int, default=1, help="programs of a task compiled at once"
+    )
     p.add_argument("--out", default="default")
     a = p.parse_args()
+    try:
+        solvers = parse_solvers(a.solvers, a.steps)
+    except ValueError as e:
+        p.error(str(e))
     if a.precision == "float64":
         import jax
 
@@ -268,7 +382,7 @@ def main() -> None:
     run(
         tasks=tuple(a.tasks.split(",")),
         batch_sizes=tuple(int(b) for b in a.batch_sizes.split(",")),
-        solvers=tuple(tuple(int(x) for x in s.split("/")) for s in a.solvers.split(",")),
+        solvers=solvers,
         steps=a.steps,
         repeats=a.repeats,
         precision=a.precision,
@@ -276,6 +390,7 @@ def main() -> None:
         native_steps=a.native_steps,
         native_batch=a.native_batch,
         native_threads=a.native_threads,
+        compile_workers=a.compile_workers,
         out=a.out,
     )
 

@@ -19,7 +19,17 @@ from typing import Any
 
 from mbeann_jax.genome import Genome
 
-__all__ = ["Config", "Genome", "History", "presets", "resume", "run"]
+__all__ = [
+    "Config",
+    "Genome",
+    "History",
+    "RunRequest",
+    "experiment",
+    "presets",
+    "resume",
+    "run",
+    "run_together",
+]
 __version__ = "0.1.0"
 
 _LAZY = {
@@ -27,6 +37,9 @@ _LAZY = {
     "History": ("mbeann_jax.evolution", "History"),
     "resume": ("mbeann_jax.evolution", "resume"),
     "run": ("mbeann_jax.evolution", "run"),
+    "run_together": ("mbeann_jax.evolution", "run_together"),
+    "RunRequest": ("mbeann_jax.evolution", "RunRequest"),
+    "experiment": ("mbeann_jax.experiment", "experiment"),
     "presets": ("mbeann_jax.presets", None),
 }
 

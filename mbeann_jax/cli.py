@@ -116,6 +116,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--stop-after", type=int, default=None, help="at most N generations per algorithm now"
     )
     p.add_argument("--no-generation-champions", action="store_true", help="only best-ever files")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        help="seconds this call may run: stops cleanly with a checkpoint before a generation "
+        "that would end past it (run the same command again to resume)",
+    )
+    p.add_argument(
+        "--no-batch-algorithms",
+        action="store_true",
+        help="run the algorithms one after the other instead of in shared device batches",
+    )
     p.add_argument("--no-report", action="store_true", help="skip the report at the end")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -230,6 +242,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         seed=args.seed,
         progress=not args.no_progress,
         stop_after=args.stop_after,
+        batch_algorithms=not args.no_batch_algorithms,
+        time_limit=args.time_limit,
         **overrides,
     )
     for alg, action in result.actions.items():

@@ -8,14 +8,17 @@ The run loop (``mbeann_jax.evolution``) talks to an *evaluator*, whatever runs t
 * ``task``, ``backend`` (str), ``observation_size``, ``action_size`` (int);
 * ``n_compiles`` (int): how many programs it has compiled so far (0 for a backend that does
   not compile);
-* ``evaluate(population, norm_mean, norm_std, reset_seeds, record_mask, max_steps)
-  -> EvalResult``, one episode per network, where
+* ``evaluate(population, norm_mean, norm_std, reset_seeds, record_mask, max_steps,
+  input_clip=None) -> EvalResult``, one episode per network, where
 
   - ``population``: a ``phenotype.Population`` with batch shape ``(B,)`` (numpy arrays, as
     ``compile_population`` returns them; B = trials x individuals, trial-major);
   - ``norm_mean``, ``norm_std``: ``(B, obs)`` float32; the network input is
-    ``clip((obs - mean) / std, -clip, clip)`` with the evaluator's ``obs_clip``
-    (no clipping when the config has ``normalize=False``: the host then passes 0 and 1);
+    ``clip((obs - mean) / std, -clip_b, clip_b)``;
+  - ``input_clip``: ``(B,)`` per-episode clip bounds ``clip_b`` (``inf``: no clipping), or
+    None for the evaluator's ``obs_clip`` on every episode (none when the config has
+    ``normalize=False``: the host then passes 0 and 1). Per-episode bounds let runs with and
+    without input normalization share one batch (``evolution.run_together``);
   - ``reset_seeds``: ``(B,)`` uint32; episode b starts from ``env.reset(PRNGKey(seed_b))``
     (a native backend uses the seed for its own reset generator);
   - ``record_mask``: ``(B,)`` bool; only those episodes' observations are summed;
@@ -148,6 +151,7 @@ class Evaluator(Protocol):
         reset_seeds: np.ndarray,
         record_mask: np.ndarray,
         max_steps: int,
+        input_clip: np.ndarray | None = None,
     ) -> EvalResult:
         """Run one episode per network; see the module docstring."""
         ...
@@ -232,6 +236,66 @@ def evaluator_key(task: str, config: Config, backend: str | None = None) -> str:
         sort_keys=True,
         default=str,
     )
+
+
+def batch_key(task: str, config: Config, backend: str | None = None) -> str:
+    """The settings that episodes evaluated in one batch must share.
+
+    :func:`evaluator_key` without the input clip, which every call can give per episode
+    (``input_clip``): runs with and without input normalization share a batch.
+
+    Args:
+        task: task name.
+        config: run configuration.
+        backend: backend override.
+
+    Returns:
+        A JSON string key.
+    """
+    key = json.loads(evaluator_key(task, config, backend))
+    del key["obs_clip"]
+    return json.dumps(key, sort_keys=True)
+
+
+def input_clips(config: Config, n: int) -> np.ndarray:
+    """The ``(n,)`` per-episode input clip of a run: ``obs_clip`` with normalization, else inf.
+
+    Args:
+        config: the run configuration.
+        n: number of episodes.
+
+    Returns:
+        float32 clip bounds.
+    """
+    bound = float(config.obs_clip) if config.normalize else np.inf
+    return np.full(int(n), bound, np.float32)
+
+
+def check_input_clip(
+    input_clip: Any, batch: int, default: float | None, dtype: Any = np.float32
+) -> np.ndarray:
+    """Validate ``input_clip`` (``(B,)``, every bound > 0, inf allowed) or build the default.
+
+    Args:
+        input_clip: the argument of ``evaluate``, or None.
+        batch: B.
+        default: the evaluator's ``obs_clip`` (None: no clipping).
+        dtype: the bounds' dtype (float32 for MJX, float64 for native MuJoCo).
+
+    Returns:
+        ``(B,)`` bounds.
+
+    Raises:
+        ValueError: on a wrong shape, a NaN or a bound <= 0.
+    """
+    if input_clip is None:
+        return np.full(batch, np.inf if default is None else default, dtype)
+    clip = np.asarray(input_clip, dtype)
+    if clip.shape != (batch,):
+        raise ValueError(f"input_clip must have shape ({batch},), got {clip.shape}")
+    if np.isnan(clip).any() or (clip <= 0).any():
+        raise ValueError("input_clip bounds must be > 0 (inf for no clipping), without NaN")
+    return clip
 
 
 def get_evaluator(task: str, config: Config, backend: str | None = None) -> Evaluator:
@@ -381,9 +445,10 @@ def build_rollout(
             that make the physics solver work harder for the whole batch.
 
     Returns:
-        ``rollout(weights, bias, hidden_mask, mean, std, env_state, record, max_steps)``
+        ``rollout(weights, bias, hidden_mask, mean, std, clip, env_state, record, max_steps)``
         returning ``(returns, lengths, diverged, obs_sum, obs_sumsq, obs_count, steps_run)``
-        device arrays.
+        device arrays; ``clip`` is the ``(B,)`` per-episode input clip (inf: none; the
+        ``obs_clip`` argument is only the documented default of :class:`MJXEvaluator`).
     """
 
     def net_step(w, b, m, s, x):
@@ -392,7 +457,7 @@ def build_rollout(
     v_net = jax.vmap(net_step)
     v_step = jax.vmap(env.step)
 
-    def rollout(weights, bias, hidden_mask, mean, std, env_state, record, max_steps):
+    def rollout(weights, bias, hidden_mask, mean, std, clip, env_state, record, max_steps):
         batch, capacity = bias.shape
         obs_dim = env_state.obs.shape[-1]
         f32 = jnp.float32
@@ -413,8 +478,7 @@ def build_rollout(
             obs = c["env"].obs
             active = c["alive"] & (c["t"] < max_steps)
             x = (obs - mean) / std
-            if obs_clip is not None:
-                x = jnp.clip(x, -obs_clip, obs_clip)
+            x = jnp.clip(x, -clip[:, None], clip[:, None])  # exact; inf bounds change nothing
             net, y = v_net(weights, bias, hidden_mask, c["net"], x.astype(f32))
             nxt = v_step(c["env"], 2.0 * y - 1.0)
             reward = nxt.reward.astype(f32)
@@ -680,11 +744,12 @@ class MJXEvaluator:
                 sds((b, n), jnp.bool_),
                 sds((b, d), jnp.float32),
                 sds((b, d), jnp.float32),
+                sds((b,), jnp.float32),
                 env_state,
                 sds((b,), jnp.bool_),
             )
             args = (*self._with_sharding(args, bs), self._with_sharding(sds((), jnp.int32), rep))
-            out_sh = None if bs is None else (bs, bs, bs, bs, bs, bs, rep)
+            out_sh = None if bs is None else (bs, bs, bs, bs, bs, bs, rep)  # outputs
             jobs.append((("rollout", n, b), self._rollout, args, out_sh))
         seconds = self._compile_all(jobs)
         return self._cache[("reset", b)], self._cache[("rollout", n, b)], seconds
@@ -705,6 +770,7 @@ class MJXEvaluator:
         reset_seeds: np.ndarray,
         record_mask: np.ndarray,
         max_steps: int,
+        input_clip: np.ndarray | None = None,
     ) -> EvalResult:
         """Run one episode per network (see the module docstring for the contract).
 
@@ -719,6 +785,8 @@ class MJXEvaluator:
             reset_seeds: (B,) uint32 reset seeds.
             record_mask: (B,) bool, episodes whose observations are summed.
             max_steps: episode length limit.
+            input_clip: (B,) per-episode input clip bounds (inf: none), or None for the
+                evaluator's ``obs_clip``.
 
         Returns:
             The :class:`EvalResult`.
@@ -745,6 +813,7 @@ class MJXEvaluator:
                 raise ValueError(f"{name} must have shape {want}, got {tuple(got)}")
         if int(max_steps) < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        clip = check_input_clip(input_clip, b, self.obs_clip)
         b_pad = self.padded_batch(b)
         reset_fn, rollout_fn, compile_seconds = self.compiled(n, b_pad)
 
@@ -755,22 +824,24 @@ class MJXEvaluator:
             np.asarray(population.hidden_mask, bool),
             np.asarray(norm_mean, np.float32),
             np.asarray(norm_std, np.float32),
+            clip,
             np.asarray(reset_seeds, np.uint32),
             np.asarray(record_mask, bool),
         )
-        host = (*pad_batch(batched, b_pad, record_index=6), np.asarray(max_steps, np.int32))
+        host = (*pad_batch(batched, b_pad, record_index=7), np.asarray(max_steps, np.int32))
         if self._batch_sharding is None:
             arrays = jax.device_put(host)
         else:
-            shardings = (self._batch_sharding,) * 7 + (self._replicated,)
+            shardings = (self._batch_sharding,) * 8 + (self._replicated,)
             arrays = jax.device_put(host, shardings)
         jax.block_until_ready(arrays)
-        w, bias, mask, mean, std, seeds, record, steps = arrays
+        w, bias, mask, mean, std, clip_d, seeds, record, steps = arrays
         t1 = time.perf_counter()
-        out = rollout_fn(w, bias, mask, mean, std, reset_fn(seeds), record, steps)
+        out = rollout_fn(w, bias, mask, mean, std, clip_d, reset_fn(seeds), record, steps)
         jax.block_until_ready(out)
         t2 = time.perf_counter()
-        names = ("weights", "bias", "hidden_mask", "norm_mean", "norm_std", "reset_seeds")
+        names = ("weights", "bias", "hidden_mask", "norm_mean", "norm_std", "input_clip")
+        names = (*names, "reset_seeds")
         self.last_input_sharding = {
             k: (a.sharding, a.shape)
             for k, a in zip((*names, "record_mask", "max_steps"), arrays, strict=True)

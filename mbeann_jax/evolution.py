@@ -56,7 +56,7 @@ import numpy as np
 
 from mbeann_jax import checkpoint as ckpt
 from mbeann_jax.config import Config
-from mbeann_jax.evaluation import EvalResult, Evaluator, get_evaluator
+from mbeann_jax.evaluation import EvalResult, Evaluator, get_evaluator, input_clips
 from mbeann_jax.genome import Genome
 from mbeann_jax.history_io import HISTORY_COLUMNS as DOCUMENTED_COLUMNS
 from mbeann_jax.mutation import mutate_population
@@ -291,22 +291,42 @@ def _stats(values: np.ndarray) -> tuple[float, float, float, float]:
     return float(finite.max()), float(finite.mean()), float(finite.std()), float(finite.min())
 
 
-def run_generation(
-    state: RunState, evaluator: Evaluator
-) -> tuple[list[dict[str, Any]], EvalResult]:
-    """Evaluate the current generation of every trial, update the state and breed.
+@dataclasses.dataclass
+class GenerationInputs:
+    """What one run's generation sends to the evaluator (drawn from its trials' generators).
+
+    Attributes:
+        genomes: the K * P genomes, trial-major.
+        means: (K * P, D) float32 normalizer means (0 without normalization).
+        stds: (K * P, D) float32 normalizer stds (1 without normalization).
+        seeds: (K * P,) uint32 reset seeds.
+        records: (K * P,) bool, whose observations feed the normalizer.
+        clips: (K * P,) float32 input clip bounds (``obs_clip``, or inf without normalization).
+        normalizers: per trial, the normalizer's JSON form (None without normalization).
+    """
+
+    genomes: list[Genome]
+    means: np.ndarray
+    stds: np.ndarray
+    seeds: np.ndarray
+    records: np.ndarray
+    clips: np.ndarray
+    normalizers: list[dict[str, Any] | None]
+
+    def __len__(self) -> int:
+        return len(self.genomes)
+
+
+def prepare_generation(state: RunState) -> GenerationInputs:
+    """Draw the current generation's reset seeds and record mask (steps a, b of the module doc).
 
     Args:
-        state: the run state (modified in place; ``generation`` advances by one).
-        evaluator: the evaluator.
+        state: the run state (its trials' generators advance).
 
     Returns:
-        ``(rows, result)``: the history rows of this generation (one per trial) and the
-        evaluation result of the whole batch.
+        The evaluator inputs of every trial, trial-major.
     """
-    t_start = time.perf_counter()
     config = state.config
-    g = state.generation
     p = config.population
     seeds, records, means, stds = [], [], [], []
     for ts in state.trials:
@@ -319,22 +339,36 @@ def run_generation(
             mean, std = np.zeros(ts.stat.sum.shape), np.ones(ts.stat.sum.shape)
         means.append(np.broadcast_to(mean.astype(np.float32), (p, mean.shape[0])))
         stds.append(np.broadcast_to(std.astype(np.float32), (p, std.shape[0])))
-    normalizers = [ts.stat.to_json() if config.normalize else None for ts in state.trials]
-
-    t_bridge = time.perf_counter()
-    genomes = [gnm for ts in state.trials for gnm in ts.population]
-    population = compile_population(genomes)
-    bridge_seconds = time.perf_counter() - t_bridge
-    record_all = np.concatenate(records)
-    result = evaluator.evaluate(
-        population,
-        np.concatenate(means),
-        np.concatenate(stds),
-        np.concatenate(seeds),
-        record_all,
-        config.episode_steps,
+    return GenerationInputs(
+        genomes=[gnm for ts in state.trials for gnm in ts.population],
+        means=np.concatenate(means),
+        stds=np.concatenate(stds),
+        seeds=np.concatenate(seeds),
+        records=np.concatenate(records),
+        clips=input_clips(config, len(state.trials) * p),
+        normalizers=[ts.stat.to_json() if config.normalize else None for ts in state.trials],
     )
 
+
+def finish_generation(
+    state: RunState, inputs: GenerationInputs, result: EvalResult, capacity: int
+) -> list[dict[str, Any]]:
+    """Take one run's evaluation results: fitness, normalizer, best-ever, history rows, breeding.
+
+    Args:
+        state: the run state (modified in place; ``generation`` advances by one).
+        inputs: what :func:`prepare_generation` returned for this generation.
+        result: the evaluation of exactly ``inputs`` (``len(inputs)`` episodes, same order).
+        capacity: the capacity bucket the batch was compiled to.
+
+    Returns:
+        One history row per trial, without the timing columns.
+    """
+    config = state.config
+    g = state.generation
+    p = config.population
+    if len(result.returns) != len(inputs):
+        raise ValueError(f"{len(result.returns)} results for {len(inputs)} episodes")
     rows = []
     for k, ts in enumerate(state.trials):
         sl = slice(k * p, (k + 1) * p)
@@ -343,7 +377,7 @@ def run_generation(
         ts.fitness = fitness
         if config.normalize:
             use = usable_episodes(
-                record_all[sl], diverged, result.obs_sum[sl], result.obs_sumsq[sl]
+                inputs.records[sl], diverged, result.obs_sum[sl], result.obs_sumsq[sl]
             )
             ts.stat.increment(
                 result.obs_sum[sl][use].sum(axis=0),
@@ -357,7 +391,7 @@ def run_generation(
             ts.best_fitness = best_f
             ts.best_generation = g
             ts.best_genome = best_genome
-            ts.best_normalizer = normalizers[k]
+            ts.best_normalizer = inputs.normalizers[k]
         fbest, fmean, fstd, fmin = _stats(fitness)
         pop = ts.population
         rows.append(
@@ -378,24 +412,96 @@ def run_generation(
                 "env_steps": int(result.lengths[sl].sum()),
                 "n_diverged": int(diverged.sum()),
                 "best_ever": float(ts.best_fitness) if math.isfinite(ts.best_fitness) else math.nan,
-                "capacity": int(population.capacity),
+                "capacity": int(capacity),
                 "_best_index": best_i,
-                "_normalizer": normalizers[k],
+                "_normalizer": inputs.normalizers[k],
             }
         )
         ts.population = breed(pop, fitness, config, ts.rng)[0]
     state.generation = g + 1
+    return rows
+
+
+_RESULT_ARRAYS = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
+
+
+def _result_slice(result: EvalResult, sl: slice) -> EvalResult:
+    """The per-episode arrays of ``result`` restricted to ``sl`` (timings kept)."""
+    return dataclasses.replace(result, **{f: getattr(result, f)[sl] for f in _RESULT_ARRAYS})
+
+
+def run_generations_together(
+    states: Sequence[RunState], evaluator: Evaluator
+) -> tuple[list[list[dict[str, Any]]], EvalResult]:
+    """One generation of several runs, evaluated in a single batched evaluator call.
+
+    Each run draws from its own generators exactly as it would alone, and the evaluator's
+    results do not depend on which other episodes share the batch (padding-invariant network,
+    batches padded to whole lanes), so every run's history equals the one it has alone. This
+    is how :func:`run_together` puts several algorithms of one task on the device at once.
+
+    Args:
+        states: run states sharing one task, evaluator and ``episode_steps`` (each is modified
+            in place; its ``generation`` advances by one).
+        evaluator: the evaluator.
+
+    Returns:
+        ``(rows, result)``: per state, its history rows (one per trial), and the evaluation of
+        the whole batch. The timing columns are those of the whole batch, repeated on every row.
+    """
+    if not states:
+        raise ValueError("run_generations_together needs at least one run state")
+    steps = {s.config.episode_steps for s in states}
+    if len(steps) != 1:
+        raise ValueError(f"runs evaluated together need one episode_steps, got {sorted(steps)}")
+    t_start = time.perf_counter()
+    inputs = [prepare_generation(s) for s in states]
+    t_bridge = time.perf_counter()
+    population = compile_population([g for i in inputs for g in i.genomes])
+    bridge_seconds = time.perf_counter() - t_bridge
+    result = evaluator.evaluate(
+        population,
+        np.concatenate([i.means for i in inputs]),
+        np.concatenate([i.stds for i in inputs]),
+        np.concatenate([i.seeds for i in inputs]),
+        np.concatenate([i.records for i in inputs]),
+        steps.pop(),
+        input_clip=np.concatenate([i.clips for i in inputs]),
+    )
+    all_rows, start = [], 0
+    for s, i in zip(states, inputs, strict=True):
+        sl = slice(start, start + len(i))
+        all_rows.append(finish_generation(s, i, _result_slice(result, sl), population.capacity))
+        start += len(i)
     total = time.perf_counter() - t_start
     transfer = result.transfer_seconds + bridge_seconds
     host = total - result.eval_seconds - result.compile_seconds - transfer
-    for r in rows:
-        r.update(
-            time_eval=result.eval_seconds,
-            time_host=host,
-            time_compile=result.compile_seconds,
-            time_transfer=transfer,
-            compiles=int(getattr(evaluator, "n_compiles", 0)),
-        )
+    for rows in all_rows:
+        for r in rows:
+            r.update(
+                time_eval=result.eval_seconds,
+                time_host=host,
+                time_compile=result.compile_seconds,
+                time_transfer=transfer,
+                compiles=int(getattr(evaluator, "n_compiles", 0)),
+            )
+    return all_rows, result
+
+
+def run_generation(
+    state: RunState, evaluator: Evaluator
+) -> tuple[list[dict[str, Any]], EvalResult]:
+    """Evaluate the current generation of every trial, update the state and breed.
+
+    Args:
+        state: the run state (modified in place; ``generation`` advances by one).
+        evaluator: the evaluator.
+
+    Returns:
+        ``(rows, result)``: the history rows of this generation (one per trial) and the
+        evaluation result of the whole batch.
+    """
+    (rows,), result = run_generations_together([state], evaluator)
     return rows, result
 
 
@@ -656,6 +762,183 @@ def state_from_checkpoint(
 # ---------------------------------------------------------------------- run
 
 
+def _check_run_args(config: Config, trials: Any, seed: Any, out: Any, resume: bool) -> None:
+    if not isinstance(config, Config):
+        raise ValueError(f"config must be a mbeann_jax Config, got {type(config).__name__}")
+    config.validate()
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if resume and out is None:
+        raise ValueError("resume=True needs the run directory `out`")
+
+
+def _check_time_limit(time_limit: Any) -> None:
+    if time_limit is None:
+        return
+    if isinstance(time_limit, bool) or not isinstance(time_limit, int | float):
+        raise ValueError(f"time_limit must be a number of seconds or None, got {time_limit!r}")
+    if not (math.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit must be > 0 seconds, got {time_limit!r}")
+
+
+class _ActiveRun:
+    """One run being advanced: its state, its run directory and its checkpoint schedule."""
+
+    def __init__(
+        self,
+        config: Config,
+        trials: int,
+        seed: int,
+        out: str | os.PathLike[str] | None,
+        resume: bool,
+        evaluator: Evaluator,
+    ) -> None:
+        self.config = config
+        self.evaluator = evaluator
+        self.run_dir = None if out is None else _RunDir(out, config, trials, seed)
+        state = None
+        if self.run_dir is not None:
+            state = self._open(self.run_dir, config, trials, seed, resume)
+        if state is None:
+            state = initial_state(
+                config, trials, seed, evaluator.observation_size, evaluator.action_size
+            )
+        self.state = state
+        self.checkpointed = state.generation if resume else -1
+        if self.run_dir is not None:
+            self.run_dir.start(state.history)
+
+    @staticmethod
+    def _open(run_dir: _RunDir, config: Config, trials: int, seed: int, resume: bool):
+        has_run = (run_dir.path / "config.json").exists()
+        if has_run and not resume:
+            raise ValueError(
+                f"{run_dir.path} already holds a run; resume it (mbeann-jax resume "
+                f"{run_dir.path}) or choose another output directory"
+            )
+        if not resume:
+            return None
+        if not has_run:
+            raise ValueError(f"{run_dir.path} holds no run to resume (no config.json)")
+        saved_config, saved_trials, saved_seed = read_run_config(run_dir.path)
+        if saved_config != config or saved_trials != trials or saved_seed != seed:
+            raise ckpt.CheckpointError(
+                f"{run_dir.path}/config.json describes another run than the one requested"
+            )
+        step = ckpt.latest_step(run_dir.checkpoints)
+        if step is not None:
+            arrays, meta, _ = ckpt.restore_checkpoint(run_dir.checkpoints, step)
+            return state_from_checkpoint(arrays, meta, config, trials, seed)
+        if run_dir.checkpoints.exists() and any(run_dir.checkpoints.iterdir()):
+            raise ckpt.CheckpointError(
+                f"{run_dir.checkpoints} holds no complete checkpoint (damaged or partial)"
+            )
+        return None
+
+    @property
+    def done(self) -> bool:
+        return self.state.generation >= self.config.generations
+
+    def record(self, rows: list[dict[str, Any]], parents: list[list[Genome]]) -> None:
+        """Champions, history and (on schedule) a checkpoint for the generation just run."""
+        state, run_dir = self.state, self.run_dir
+        if run_dir is not None:
+            run_dir.champions_of(state, rows, parents)
+        for r in rows:
+            r.pop("_best_index")
+            r.pop("_normalizer")
+        state.history.rows.extend(rows)
+        if run_dir is None:
+            return
+        run_dir.append(rows)
+        every = self.config.checkpoint_every
+        last = state.generation == self.config.generations
+        if last or (every > 0 and state.generation % every == 0):
+            self.checkpoint()
+
+    def checkpoint(self) -> None:
+        """Save the state now (nothing without a run directory or if already saved)."""
+        state, run_dir = self.state, self.run_dir
+        if run_dir is None or self.checkpointed == state.generation:
+            return
+        arrays, meta = state_to_checkpoint(state)
+        ckpt.save_checkpoint(
+            run_dir.checkpoints, state.generation, arrays, meta, self.config.keep_checkpoints
+        )
+        self.checkpointed = state.generation
+
+
+def _advance(
+    runs: Sequence[_ActiveRun],
+    progress: bool | None,
+    stop_after: int | None,
+    desc: str,
+    time_limit: float | None = None,
+) -> None:
+    """Run generations until every run is done, or ``stop_after`` generations in this call, or
+    the ``time_limit``.
+
+    Each generation, the unfinished runs that share an evaluator are evaluated in one batch.
+    ``stop_after`` stops without a final checkpoint (an interruption); ``time_limit`` (seconds
+    from the start of this call) stops before a generation that would end past it, judged by
+    the previous generation's duration, and checkpoints every run first (the first generation
+    always runs).
+    """
+    if progress is None:
+        progress = sys.stderr.isatty()
+    from tqdm.auto import tqdm
+
+    groups: dict[tuple[int, int], list[_ActiveRun]] = {}
+    for r in runs:
+        groups.setdefault((id(r.evaluator), r.config.episode_steps), []).append(r)
+    bar = tqdm(
+        total=max(r.config.generations for r in runs),
+        initial=min(r.state.generation for r in runs),
+        disable=not progress,
+        desc=desc,
+        unit="gen",
+    )
+    done_here = 0
+    started = time.perf_counter()
+    last_duration = 0.0
+    try:
+        while not all(r.done for r in runs):
+            if stop_after is not None and done_here >= stop_after:
+                return
+            t0 = time.perf_counter()
+            late = time_limit is not None and t0 - started + last_duration > time_limit
+            if late and done_here > 0:
+                for r in runs:
+                    r.checkpoint()
+                print(
+                    f"time limit: stopping after {done_here} generation(s) in "
+                    f"{t0 - started:.0f} s (the next would end past {time_limit:.0f} s); "
+                    "resume to continue",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                return
+            best = -math.inf
+            for group in groups.values():
+                active = [r for r in group if not r.done]
+                if not active:
+                    continue
+                parents = [[ts.population for ts in r.state.trials] for r in active]
+                rows, _ = run_generations_together([r.state for r in active], active[0].evaluator)
+                for r, rr, pp in zip(active, rows, parents, strict=True):
+                    r.record(rr, pp)
+                    finite = [x["best_ever"] for x in rr if math.isfinite(x["best_ever"])]
+                    best = max([best, *finite])
+            done_here += 1
+            last_duration = time.perf_counter() - t0
+            bar.set_postfix(best=f"{best:.2f}", s_per_gen=f"{time.perf_counter() - t0:.2f}")
+            bar.update(1)
+    finally:
+        bar.close()
+
+
 def run(
     config: Config,
     trials: int = 1,
@@ -666,6 +949,7 @@ def run(
     progress: bool | None = None,
     evaluator: Evaluator | None = None,
     stop_after: int | None = None,
+    time_limit: float | None = None,
 ) -> History:
     """Run ``trials`` independent evolutionary runs of ``config`` (batched on the device).
 
@@ -681,6 +965,9 @@ def run(
         evaluator: an evaluator to use (default: the cached one of the config's backend).
         stop_after: stop after this many generations in this call without a final
             checkpoint (simulates an interruption; for tests).
+        time_limit: seconds this call may take: it stops before a generation that would end
+            past it (judged by the previous generation's duration) with a checkpoint, so a
+            job under a wall-clock limit ends cleanly and ``resume`` continues it.
 
     Returns:
         The :class:`History` (all generations, including those before a resume).
@@ -695,91 +982,90 @@ def run(
         >>> from mbeann_jax import presets
         >>> h = run(presets.paper("PointReach-v0", "split-mbeann"), trials=2)  # doctest: +SKIP
     """
-    if not isinstance(config, Config):
-        raise ValueError(f"config must be a mbeann_jax Config, got {type(config).__name__}")
-    config.validate()
-    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    if resume and out is None:
-        raise ValueError("resume=True needs the run directory `out`")
+    _check_run_args(config, trials, seed, out, resume)
+    _check_time_limit(time_limit)
     if evaluator is None:
         evaluator = get_evaluator(config.task, config)
+    active = _ActiveRun(config, trials, seed, out, resume, evaluator)
+    _advance([active], progress, stop_after, f"{config.algorithm} {config.task}", time_limit)
+    return active.state.history
 
-    run_dir = None if out is None else _RunDir(out, config, trials, seed)
-    state = None
-    if run_dir is not None:
-        has_run = (run_dir.path / "config.json").exists()
-        if has_run and not resume:
-            raise ValueError(
-                f"{run_dir.path} already holds a run; resume it (mbeann-jax resume "
-                f"{run_dir.path}) or choose another output directory"
-            )
-        if resume:
-            if not has_run:
-                raise ValueError(f"{run_dir.path} holds no run to resume (no config.json)")
-            saved_config, saved_trials, saved_seed = read_run_config(run_dir.path)
-            if saved_config != config or saved_trials != trials or saved_seed != seed:
-                raise ckpt.CheckpointError(
-                    f"{run_dir.path}/config.json describes another run than the one requested"
-                )
-            step = ckpt.latest_step(run_dir.checkpoints)
-            if step is not None:
-                arrays, meta, _ = ckpt.restore_checkpoint(run_dir.checkpoints, step)
-                state = state_from_checkpoint(arrays, meta, config, trials, seed)
-            elif run_dir.checkpoints.exists() and any(run_dir.checkpoints.iterdir()):
-                raise ckpt.CheckpointError(
-                    f"{run_dir.checkpoints} holds no complete checkpoint (damaged or partial)"
-                )
-    if state is None:
-        state = initial_state(
-            config, trials, seed, evaluator.observation_size, evaluator.action_size
-        )
-    if run_dir is not None:
-        run_dir.start(state.history)
 
-    if progress is None:
-        progress = sys.stderr.isatty()
-    from tqdm.auto import tqdm
+@dataclasses.dataclass(frozen=True)
+class RunRequest:
+    """One run of :func:`run_together`: the arguments of :func:`run` it stands for.
 
-    bar = tqdm(
-        total=config.generations,
-        initial=state.generation,
-        disable=not progress,
-        desc=f"{config.algorithm} {config.task}",
-        unit="gen",
-    )
-    done_here = 0
-    try:
-        while state.generation < config.generations:
-            if stop_after is not None and done_here >= stop_after:
-                return state.history
-            t0 = time.perf_counter()
-            parents = [ts.population for ts in state.trials]
-            rows, _ = run_generation(state, evaluator)
-            if run_dir is not None:
-                run_dir.champions_of(state, rows, parents)
-            for r in rows:
-                r.pop("_best_index")
-                r.pop("_normalizer")
-            state.history.rows.extend(rows)
-            if run_dir is not None:
-                run_dir.append(rows)
-                every = config.checkpoint_every
-                last = state.generation == config.generations
-                if last or (every > 0 and state.generation % every == 0):
-                    arrays, meta = state_to_checkpoint(state)
-                    ckpt.save_checkpoint(
-                        run_dir.checkpoints, state.generation, arrays, meta, config.keep_checkpoints
-                    )
-            done_here += 1
-            best = max((r["best_ever"] for r in rows), default=math.nan)
-            bar.set_postfix(best=f"{best:.2f}", s_per_gen=f"{time.perf_counter() - t0:.2f}")
-            bar.update(1)
-    finally:
-        bar.close()
-    return state.history
+    Attributes:
+        config: the configuration.
+        trials: K.
+        seed: the run seed (trial k has seed ``seed + k``).
+        out: run directory, or None to keep the run in memory.
+        resume: continue from the latest checkpoint in ``out``.
+    """
+
+    config: Config
+    trials: int = 1
+    seed: int = 0
+    out: str | os.PathLike[str] | None = None
+    resume: bool = False
+
+
+def run_together(
+    requests: Sequence[RunRequest],
+    *,
+    progress: bool | None = None,
+    stop_after: int | None = None,
+    time_limit: float | None = None,
+) -> list[History]:
+    """Several runs advanced in lockstep, those that share an evaluator in one device batch.
+
+    Runs share a batch when :func:`mbeann_jax.evaluation.batch_key` is the same (task, backend,
+    environment options, chunking, devices) and ``episode_steps`` is the same; the input clip
+    goes per episode, so with the paper's presets all four algorithms of one task share one
+    batch (MBEANN's episodes are not clipped, the others' are). Each generation, every group of
+    unfinished runs is evaluated with one call: the batch is the sum of the runs'
+    ``trials * population``. A larger batch is what the GPU needs to approach its throughput
+    ceiling (``benchmarks/env_throughput.py``).
+
+    Every run's history, champions and checkpoints are exactly those that :func:`run` gives it
+    alone: its host randomness is its own and the evaluator's results do not depend on the
+    other episodes in the batch. Runs may be at different generations (one resumed from a later
+    checkpoint) and may have different generation counts; a finished run drops out.
+
+    Args:
+        requests: the runs (distinct ``out`` directories).
+        progress: show one progress bar for all (default: when stderr is a terminal).
+        stop_after: stop after this many lockstep generations in this call.
+        time_limit: seconds this call may take (as in :func:`run`).
+
+    Returns:
+        Each run's :class:`History`, in the order of ``requests``.
+
+    Raises:
+        ValueError: on bad arguments (as :func:`run`) or two runs with one ``out``.
+    """
+    from mbeann_jax.evaluation import batch_key
+
+    if not requests:
+        raise ValueError("run_together needs at least one RunRequest")
+    _check_time_limit(time_limit)
+    for r in requests:
+        if not isinstance(r, RunRequest):
+            raise ValueError(f"run_together takes RunRequest objects, got {type(r).__name__}")
+    outs = [Path(r.out).resolve() for r in requests if r.out is not None]
+    if len(outs) != len(set(outs)):
+        raise ValueError("two runs of run_together write to the same run directory")
+    evaluators: dict[tuple[str, int], Evaluator] = {}
+    active = []
+    for r in requests:
+        _check_run_args(r.config, r.trials, r.seed, r.out, r.resume)
+        key = (batch_key(r.config.task, r.config), r.config.episode_steps)
+        if key not in evaluators:
+            evaluators[key] = get_evaluator(r.config.task, r.config)
+        active.append(_ActiveRun(r.config, r.trials, r.seed, r.out, r.resume, evaluators[key]))
+    tasks = sorted({r.config.task for r in requests})
+    _advance(active, progress, stop_after, f"{len(active)} runs {','.join(tasks)}", time_limit)
+    return [a.state.history for a in active]
 
 
 def resume(

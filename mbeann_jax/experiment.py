@@ -16,13 +16,20 @@ An experiment can span several calls (a job killed by a time limit, or ``stop_af
 * refuses (``ValueError``) a run directory whose ``config.json`` describes another
   configuration, trial count or seed, naming the settings that differ.
 
+The MBEANN algorithms advance in lockstep (``batch_algorithms=True``,
+:func:`mbeann_jax.evolution.run_together`): each generation, the algorithms that share an
+evaluator (with the paper's presets IN-MBEANN, SPLIT-MBEANN and SPLIT-MBEANN-2; MBEANN has no
+input clip and gets its own batch) are evaluated in one device batch. Every run's results are
+exactly those it has alone; only the device batches are larger, which is what a GPU needs.
+
 ``out/experiment.json`` records the request and each algorithm's status. The figures and tests
 are left to :func:`mbeann_jax.report.report` (``report(out, out / "report")``).
 
 The name ``"openai-es"`` adds the fixed-topology OpenAI-ES baseline
 (:mod:`mbeann_jax.openai_es`), run last with the IN-MBEANN preset's task settings and, where
 the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its mean). A partial
-OpenAI-ES run has no checkpoints and is rerun from the start.
+OpenAI-ES run has no checkpoints and is rerun from the start; while any MBEANN run of the
+experiment is unfinished, the baseline waits (action ``"waiting"``).
 
 Example:
     >>> res = experiment("HalfCheetah-v5", ["mbeann", "split-mbeann"], trials=30,
@@ -35,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -165,6 +173,8 @@ def experiment(
     *,
     progress: bool | None = None,
     stop_after: int | None = None,
+    batch_algorithms: bool = True,
+    time_limit: float | None = None,
     **overrides: Any,
 ) -> ExperimentResult:
     """Run (or resume) every algorithm on one task, each into ``out/<algorithm>/``.
@@ -178,6 +188,14 @@ def experiment(
         progress: show progress bars (default: when stderr is a terminal).
         stop_after: run at most this many generations per algorithm in this call (the next
             call resumes from the latest checkpoint; set ``checkpoint_every`` accordingly).
+        batch_algorithms: advance the MBEANN algorithms in lockstep, those that share an
+            evaluator in one device batch (:func:`mbeann_jax.evolution.run_together`; the
+            results are the same as one after the other, the device batches are larger);
+            False runs them one after the other.
+        time_limit: seconds this call may spend on the MBEANN runs: it stops cleanly with a
+            checkpoint before a generation that would end past it (see
+            :func:`mbeann_jax.evolution.run`); the next call resumes. With
+            ``batch_algorithms=False`` each algorithm gets what the earlier ones left.
         **overrides: ``Config`` settings applied to every algorithm (``population``,
             ``generations``, ``episode_steps``, ``backend``, ...); None values are ignored.
 
@@ -189,7 +207,7 @@ def experiment(
             run (see :func:`run_status`).
     """
     from mbeann_jax import openai_es, presets
-    from mbeann_jax.evolution import run
+    from mbeann_jax.evolution import RunRequest, run, run_together
 
     names = parse_algorithms(algorithms)
     # The ES baseline runs after the MBEANN algorithms so it can take their env-step budget.
@@ -232,40 +250,58 @@ def experiment(
     }
     _write_record(root, record)
     actions: dict[str, str] = {}
-    for a in names:
-        d = root / a
-        if statuses[a] == STATUS_COMPLETE:
-            actions[a] = "skipped"
-            continue
-        resume = statuses[a] == STATUS_PARTIAL
-        if a == ES_NAME:
-            openai_es.run_openai_es(
-                task,
-                configs[a],
-                trials=trials,
-                seed=seed,
-                out=d,
-                env_step_budget=es_budget(),
-                verbose=bool(progress),
-            )
-            actions[a] = "rerun" if resume else "ran"
-            statuses[a] = status_of(a)
-            record["status"] = dict(statuses)
-            _write_record(root, record)
-            continue
-        run(
-            configs[a],
-            trials=trials,
-            seed=seed,
-            out=d,
-            resume=resume,
-            progress=progress,
-            stop_after=stop_after,
-        )
-        actions[a] = "resumed" if resume else "ran"
+
+    def update(a: str, action: str) -> None:
+        actions[a] = action
         statuses[a] = status_of(a)
         record["status"] = dict(statuses)
         _write_record(root, record)
+
+    pending = [a for a in mbeann_names if statuses[a] != STATUS_COMPLETE]
+    actions.update({a: "skipped" for a in names if statuses[a] == STATUS_COMPLETE})
+    requests = [
+        RunRequest(configs[a], trials, seed, root / a, statuses[a] == STATUS_PARTIAL)
+        for a in pending
+    ]
+    if requests and batch_algorithms:
+        run_together(requests, progress=progress, stop_after=stop_after, time_limit=time_limit)
+        for a, r in zip(pending, requests, strict=True):
+            update(a, "resumed" if r.resume else "ran")
+    else:
+        started = time.perf_counter()
+        for a, r in zip(pending, requests, strict=True):
+            left = None if time_limit is None else time_limit - (time.perf_counter() - started)
+            if left is not None and left <= 0:
+                actions[a] = "deferred"  # the time limit is spent; the next call starts it
+                continue
+            run(
+                r.config,
+                r.trials,
+                r.seed,
+                r.out,
+                resume=r.resume,
+                progress=progress,
+                stop_after=stop_after,
+                time_limit=left,
+            )
+            update(a, "resumed" if r.resume else "ran")
+    mbeann_complete = all(statuses[a] == STATUS_COMPLETE for a in mbeann_names)
+    if ES_NAME in names and statuses[ES_NAME] != STATUS_COMPLETE:
+        if not mbeann_complete:
+            # Its env-step budget is SPLIT-MBEANN's whole run: wait until that run is done.
+            actions[ES_NAME] = "waiting"
+        else:
+            rerun = statuses[ES_NAME] == STATUS_PARTIAL
+            openai_es.run_openai_es(
+                task,
+                configs[ES_NAME],
+                trials=trials,
+                seed=seed,
+                out=root / ES_NAME,
+                env_step_budget=es_budget(),
+                verbose=bool(progress),
+            )
+            update(ES_NAME, "rerun" if rerun else "ran")
     return ExperimentResult(
         out=root,
         task=task,

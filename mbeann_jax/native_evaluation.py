@@ -6,8 +6,9 @@ evaluated here with Gymnasium's exact float64 physics: every episode of the batc
 threads, bit-identical at any thread count), and the network step runs for the whole batch at
 once on the host. Per environment step:
 
-1. network input ``x = clip((obs - mean) / std, -obs_clip, obs_clip)`` (per episode mean and
-   std; ``norm_mean=None`` feeds the raw observation, as MBEANN without normalization does);
+1. network input ``x = clip((obs - mean) / std, -clip_b, clip_b)`` (per episode mean, std and
+   clip bound ``input_clip``, default ``obs_clip``); ``norm_mean=None`` feeds the raw
+   observation, unclipped unless ``input_clip`` says so, as MBEANN without normalization does;
 2. one synchronous two-phase network step (``algorithm.md``), actions ``a = 2 y - 1``;
 3. one environment step of the episodes still running (finished ones are not stepped).
 
@@ -216,21 +217,21 @@ class _NumpyNet:
 class _JaxNet:
     """``jax.vmap(phenotype.network_step)`` on the CPU with fused normalization (float32)."""
 
-    _cache: dict[tuple[float | None, bool], Any] = {}
+    _cache: dict[tuple[bool, bool], Any] = {}
 
-    def __init__(self, population: Any, mean: Any, std: Any, obs_clip: float | None) -> None:
+    def __init__(self, population: Any, mean: Any, std: Any, clip: np.ndarray | None) -> None:
         import jax
         import jax.numpy as jnp
 
         from mbeann_jax import phenotype
 
-        key = (obs_clip, mean is None)
+        key = (clip is None, mean is None)
         if key not in _JaxNet._cache:
 
-            def act(pop: Any, state: Any, obs: Any, mean: Any, std: Any) -> Any:
+            def act(pop: Any, state: Any, obs: Any, mean: Any, std: Any, clip: Any) -> Any:
                 x = obs if mean is None else (obs - mean) / std
-                if obs_clip is not None and mean is not None:
-                    x = jnp.clip(x, -obs_clip, obs_clip)
+                if clip is not None:
+                    x = jnp.clip(x, -clip[:, None], clip[:, None])
                 state, y = jax.vmap(phenotype.network_step)(pop, state, x)
                 return state, 2.0 * y - 1.0
 
@@ -252,12 +253,15 @@ class _JaxNet:
         self._state = jax.device_put(np.zeros((b, n), np.float32), cpu)
         self._mean = None if mean is None else jax.device_put(np.float32(mean), cpu)
         self._std = None if std is None else jax.device_put(np.float32(std), cpu)
+        self._clip = None if clip is None else jax.device_put(np.float32(clip), cpu)
         self._obs = np.zeros((b, int(population.n_inputs)), np.float32)
 
     def act(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Step every network (running rows get ``obs``) and return the rows' actions."""
         self._obs[rows] = obs
-        self._state, action = self._act(self._pop, self._state, self._obs, self._mean, self._std)
+        self._state, action = self._act(
+            self._pop, self._state, self._obs, self._mean, self._std, self._clip
+        )
         return np.asarray(action, dtype=np.float64)[rows]
 
 
@@ -372,6 +376,7 @@ class NativeEvaluator:
         reset_seeds: Any,
         record_mask: Any,
         max_steps: int,
+        input_clip: Any = None,
     ) -> EvalResult:
         """Run one episode per network of the population and return returns and statistics.
 
@@ -384,10 +389,14 @@ class NativeEvaluator:
                 ``gymnasium.make(task).reset(seed=reset_seeds[b])``.
             record_mask: (B,) bool, episodes whose observations enter the statistics.
             max_steps: episode length limit (truncation), >= 1.
+            input_clip: (B,) per-episode clip bounds of the network input (inf: none), or
+                None for ``obs_clip`` on normalized inputs (raw observations are not clipped).
 
         Returns:
             A :class:`EvalResult`.
         """
+        from mbeann_jax.evaluation import check_input_clip
+
         arrays = host_arrays(population, np.float64)
         b = arrays["weights"].shape[0]
         d = self.observation_size
@@ -407,6 +416,12 @@ class NativeEvaluator:
         max_steps = int(max_steps)
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        if input_clip is not None:
+            clip = check_input_clip(input_clip, b, None, np.float64)
+        elif mean is not None and self.obs_clip is not None:
+            clip = np.full(b, self.obs_clip)
+        else:
+            clip = None
 
         start = time.perf_counter()
         env = self.env(b)
@@ -417,7 +432,7 @@ class NativeEvaluator:
             if compiled:
                 self._jax_shapes.add(shape)
                 self.n_compiles += 1
-            net: Any = _JaxNet(population, mean, std, self.obs_clip)
+            net: Any = _JaxNet(population, mean, std, clip)
         else:
             net = _NumpyNet(arrays, sparse=self.network == "numpy")
         returns = np.zeros(b)
@@ -442,8 +457,9 @@ class NativeEvaluator:
                 x = obs
                 if mean is not None:
                     x = (obs - mean[rows]) / std[rows]
-                    if self.obs_clip is not None:
-                        x = np.clip(x, -self.obs_clip, self.obs_clip)
+                if clip is not None:
+                    bound = clip[rows, None]
+                    x = np.clip(x, -bound, bound)
                 action = net.act(x, rows)
             out = env.step(action, ids=None if rows.shape[0] == b else rows)
             reward = np.where(out.diverged, 0.0, out.reward["reward"])

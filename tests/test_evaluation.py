@@ -226,3 +226,32 @@ def _wrong_size_genomes():
     from mbeann_jax.genome import Genome
 
     return [Genome.initial(3, 2, np.random.default_rng(0))]
+
+
+def test_per_episode_input_clip_equals_each_evaluators_default(evaluator, grown_toy_genomes):
+    """Clipped (normalized) and unclipped (MBEANN) episodes share a batch exactly."""
+    genomes = grown_toy_genomes
+    b = len(genomes)
+    rng = np.random.default_rng(5)
+    mean = rng.normal(size=(b, 6)).astype(np.float32) * 0.3
+    std = np.full((b, 6), 0.05, np.float32)  # inputs far outside [-5, 5]
+    seeds = rng.integers(0, 2**32, size=b, dtype=np.uint32)
+    rec = np.ones(b, bool)
+    pop = phenotype.compile_population(genomes)
+    raw_config = presets.paper("PointReach-v0", "mbeann", chunk_steps=10)
+    raw = get_evaluator(raw_config.task, raw_config)
+    assert raw.obs_clip is None and evaluator.obs_clip == 5.0
+    clips = np.where(np.arange(b) % 2 == 0, 5.0, np.inf)
+    mixed = evaluator.evaluate(pop, mean, std, seeds, rec, MAX_STEPS, input_clip=clips)
+    a = evaluator.evaluate(pop, mean, std, seeds, rec, MAX_STEPS)
+    c = raw.evaluate(pop, mean, std, seeds, rec, MAX_STEPS)
+    assert not np.array_equal(a.returns, c.returns)  # the clip matters here
+    even = np.arange(b) % 2 == 0
+    for name in ("returns", "lengths", "obs_sum"):
+        got = getattr(mixed, name)
+        np.testing.assert_array_equal(got[even], getattr(a, name)[even], err_msg=name)
+        np.testing.assert_array_equal(got[~even], getattr(c, name)[~even], err_msg=name)
+    with pytest.raises(ValueError, match="input_clip must have shape"):
+        evaluator.evaluate(pop, mean, std, seeds, rec, 5, input_clip=clips[:-1])
+    with pytest.raises(ValueError, match="must be > 0"):
+        evaluator.evaluate(pop, mean, std, seeds, rec, 5, input_clip=-clips)

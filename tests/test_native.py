@@ -358,3 +358,27 @@ def test_evolution_history_independent_of_threads() -> None:
     assert len(rows[0]) == 3 * 2
     assert rows[0] == rows[1]
     assert run(config, trials=2, seed=3).evolution_rows() == rows[0]  # the backend="mujoco" hook
+
+
+@pytest.mark.parametrize("network", ["numpy", "jax"])
+def test_per_episode_input_clip_equals_each_evaluators_default(network: str) -> None:
+    """Clipped and unclipped episodes in one batch give what each evaluator gives alone."""
+    task = "HalfCheetah-v5"
+    genomes = grow(task, 4, seed=6)
+    pop = compile_population(genomes)
+    seeds = np.arange(4) + 3
+    record = np.ones(4, bool)
+    mean, std = np.zeros(17), np.full(17, 0.05)  # small std: inputs leave [-5, 5]
+    clipped = NativeEvaluator(task, threads=1, network=network, obs_clip=5.0)
+    raw = NativeEvaluator(task, threads=1, network=network, obs_clip=None)
+    mixed = clipped.evaluate(pop, mean, std, seeds, record, 60, input_clip=[5, np.inf, 5, np.inf])
+    a = clipped.evaluate(pop, mean, std, seeds, record, 60)
+    b = raw.evaluate(pop, mean, std, seeds, record, 60)
+    assert not np.array_equal(a.returns, b.returns)  # the clip matters here
+    for k, ref in enumerate((a, b, a, b)):
+        assert mixed.returns[k] == ref.returns[k]
+        np.testing.assert_array_equal(mixed.obs_sum[k], ref.obs_sum[k])
+    with pytest.raises(ValueError, match=r"input_clip must have shape \(4,\)"):
+        clipped.evaluate(pop, mean, std, seeds, record, 5, input_clip=[5.0])
+    with pytest.raises(ValueError, match="must be > 0"):
+        clipped.evaluate(pop, mean, std, seeds, record, 5, input_clip=[5.0, 0.0, 1.0, np.nan])

@@ -133,10 +133,11 @@ def test_sharded_run_equals_single_device_run_and_is_placed_on_four_devices():
                 self.observation_size, self.action_size = ev.observation_size, ev.action_size
                 self.n_compiles = 0
 
-            def evaluate(self, pop, mean, std, seeds, rec, max_steps):
+            def evaluate(self, pop, mean, std, seeds, rec, max_steps, input_clip=None):
                 b = len(seeds)
                 bp = -(-b // self.d) * self.d
-                arrs = (pop.weights, pop.bias, pop.hidden_mask, mean, std, seeds, rec)
+                clip = np.full(b, np.inf) if input_clip is None else input_clip
+                arrs = (pop.weights, pop.bias, pop.hidden_mask, mean, std, seeds, rec, clip)
                 arrs = pad_batch(tuple(np.asarray(a) for a in arrs), bp, record_index=6)
                 parts = []
                 for i in range(self.d):
@@ -144,7 +145,11 @@ def test_sharded_run_equals_single_device_run_and_is_placed_on_four_devices():
                     p = dataclasses.replace(
                         pop, weights=arrs[0][sl], bias=arrs[1][sl], hidden_mask=arrs[2][sl]
                     )
-                    parts.append(self.ev.evaluate(p, *(a[sl] for a in arrs[3:]), max_steps))
+                    parts.append(
+                        self.ev.evaluate(
+                            p, *(a[sl] for a in arrs[3:7]), max_steps, input_clip=arrs[7][sl]
+                        )
+                    )
                 cat = {{
                     f: np.concatenate([getattr(r, f) for r in parts])[:b]
                     for f in ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq",

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# One device call of a resumable `mbeann-jax experiment` on the GPU machine (device tool).
+#
+#   bash benchmarks/gpu_experiment.sh NAME SECONDS [experiment options...]
+#
+# Run from the repository root on the GPU machine, with `.whl` and `gpu_runs` carried. It
+# restores runs/NAME (and the XLA compilation cache) from gpu_runs/NAME.tar.gz when an earlier
+# call left one, runs `mbeann-jax experiment --out runs/NAME --time-limit SECONDS ...` (which
+# stops cleanly with a checkpoint before a generation that would end past SECONDS), then packs
+# runs/NAME into $OUT/NAME.tar.gz and the cache into $OUT/NAME.xla.tar.gz, beside $OUT/NAME.log.
+# Copy both archives into gpu_runs/ here and the next call resumes where this one stopped.
+set -o pipefail
+name=$1
+limit=$2
+shift 2 || { echo "usage: gpu_experiment.sh NAME SECONDS [options]" >&2; exit 2; }
+. benchmarks/gpu_setup.sh || exit 1
+export PYTHONUNBUFFERED=1 MBEANN_JAX_CACHE_DIR=/tmp/xla
+mkdir -p runs /tmp/xla
+if [ -f "gpu_runs/$name.tar.gz" ]; then tar -xzf "gpu_runs/$name.tar.gz" -C runs; fi
+if [ -f "gpu_runs/$name.xla.tar.gz" ]; then tar -xzf "gpu_runs/$name.xla.tar.gz" -C /tmp; fi
+log="$OUT/$name.log"
+{ date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; } | tee "$log"
+echo "mbeann-jax experiment --out runs/$name --time-limit $limit $*" | tee -a "$log"
+SECONDS=0
+python -m mbeann_jax.cli experiment --out "runs/$name" --time-limit "$limit" --no-report "$@" \
+  2>&1 | tr '\r' '\n' | tee -a "$log"
+rc=$?
+echo "experiment call: ${SECONDS} s, exit $rc" | tee -a "$log"
+tar -czf "$OUT/$name.tar.gz" -C runs "$name"
+tar -czf "$OUT/$name.xla.tar.gz" -C /tmp xla
+ls -la "$OUT" | tee -a "$log"
+exit $rc

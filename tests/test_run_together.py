@@ -1,0 +1,149 @@
+"""``run_together``: several algorithms in shared device batches give each run's own results."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from mbeann_jax import evolution, presets
+from mbeann_jax.evolution import TIMING_COLUMNS, RunRequest, resume, run, run_together
+
+SMALL = dict(
+    population=6,
+    generations=5,
+    episode_steps=30,
+    p_node=0.5,
+    p_link=1.0,
+    calc_obstat_prob=0.5,
+    chunk_steps=10,
+    checkpoint_every=2,
+)
+
+
+def _config(algorithm, **extra):
+    return presets.paper("PointReach-v0", algorithm, **{**SMALL, **extra})
+
+
+def _requests(tmp, resume_=False):
+    # Different populations, trial counts, seeds and generation counts, with and without input
+    # normalization (MBEANN's inputs are not clipped): all share one batch.
+    return [
+        RunRequest(_config("split-mbeann"), trials=2, seed=5, out=tmp / "split", resume=resume_),
+        RunRequest(
+            _config("in-mbeann", population=8, generations=3),
+            trials=1,
+            seed=9,
+            out=tmp / "in",
+            resume=resume_,
+        ),
+        RunRequest(_config("mbeann"), trials=2, seed=3, out=tmp / "mbeann", resume=resume_),
+    ]
+
+
+def _rows(history):
+    # The capacity bucket is that of the whole shared batch, so it is not part of the result.
+    return [{k: v for k, v in r.items() if k != "capacity"} for r in history.evolution_rows()]
+
+
+def _csv(path):
+    with open(path) as f:
+        drop = {*TIMING_COLUMNS, "capacity"}
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def together(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("together")
+    calls = []
+    real = evolution.run_generations_together
+
+    def spy(states, evaluator):
+        calls.append(tuple(s.config.algorithm for s in states))
+        return real(states, evaluator)
+
+    evolution.run_generations_together = spy
+    try:
+        histories = run_together(_requests(tmp), progress=False)
+    finally:
+        evolution.run_generations_together = real
+    return tmp, histories, calls
+
+
+def test_shared_batches_give_each_run_its_own_results(together):
+    tmp, histories, _ = together
+    for req, hist in zip(_requests(tmp), histories, strict=True):
+        alone = run(req.config, req.trials, req.seed, progress=False)
+        assert len(hist) == req.trials * req.config.generations
+        assert _rows(hist) == _rows(alone)
+
+
+def test_every_algorithm_shares_each_generation_batch(together):
+    _, _, calls = together
+    # Generations 0-2: all three together; 3-4: IN-MBEANN has finished.
+    assert calls == [("split-mbeann", "in-mbeann", "mbeann")] * 3 + [("split-mbeann", "mbeann")] * 2
+
+
+def test_interrupted_shared_run_resumes_to_the_same_files(together, tmp_path):
+    full_dir, full, _ = together
+    partial = run_together(_requests(tmp_path), progress=False, stop_after=3)
+    assert [len(h) for h in partial] == [6, 3, 6]
+    # Checkpoints every 2 generations: SPLIT and MBEANN resume from generation 2, IN-MBEANN
+    # finished (3 generations) and was checkpointed at its end.
+    assert sorted(p.name for p in (tmp_path / "split" / "checkpoints").iterdir()) == ["2"]
+    assert sorted(p.name for p in (tmp_path / "in" / "checkpoints").iterdir()) == ["2", "3"]
+    resumed = run_together(_requests(tmp_path, resume_=True), progress=False)
+    for a, b in zip(resumed, full, strict=True):
+        assert a.evolution_rows() == b.evolution_rows()
+    for name in ("split", "in", "mbeann"):
+        assert _csv(tmp_path / name / "history.csv") == _csv(full_dir / name / "history.csv")
+        a = json.loads((tmp_path / name / "champions" / "trial00_best.json").read_text())
+        b = json.loads((full_dir / name / "champions" / "trial00_best.json").read_text())
+        assert a == b
+    # Each run directory also resumes alone, as a finished run.
+    assert resume(tmp_path / "in", progress=False).evolution_rows() == full[1].evolution_rows()
+
+
+def test_bad_requests(tmp_path):
+    with pytest.raises(ValueError, match="at least one"):
+        run_together([])
+    same = [RunRequest(_config("mbeann"), out=tmp_path / "x")] * 2
+    with pytest.raises(ValueError, match="same run directory"):
+        run_together(same)
+    with pytest.raises(ValueError, match="RunRequest"):
+        run_together([_config("mbeann")])
+    with pytest.raises(ValueError, match="trials must be"):
+        run_together([RunRequest(_config("mbeann"), trials=0)])
+    with pytest.raises(ValueError, match="resume=True needs"):
+        run_together([RunRequest(_config("mbeann"), resume=True)])
+
+
+def test_experiment_es_baseline_waits_for_the_mbeann_runs(tmp_path):
+    from mbeann_jax.experiment import experiment
+
+    settings = dict(population=6, generations=2, episode_steps=20, chunk_steps=10)
+    algs = ["split-mbeann", "openai-es"]
+    first = experiment("PointReach-v0", algs, trials=1, out=tmp_path, stop_after=1, **settings)
+    # SPLIT-MBEANN's run is partial: the baseline's env-step budget is not known yet.
+    assert first.actions == {"split-mbeann": "ran", "openai-es": "waiting"}
+    assert first.status == {"split-mbeann": "partial", "openai-es": "new"}
+    assert not (tmp_path / "openai-es").exists()
+    second = experiment("PointReach-v0", algs, trials=1, out=tmp_path, **settings)
+    assert second.actions == {"split-mbeann": "resumed", "openai-es": "ran"}
+    assert second.complete
+
+
+def test_time_limit_stops_cleanly_with_a_checkpoint(together, tmp_path, capsys):
+    full_dir, full, _ = together
+    # Any limit shorter than a generation: one generation runs, then every run checkpoints.
+    partial = run_together(_requests(tmp_path), progress=False, time_limit=1e-9)
+    assert [len(h) for h in partial] == [2, 1, 2]
+    assert "time limit: stopping after 1 generation(s)" in capsys.readouterr().err
+    for name in ("split", "in", "mbeann"):
+        assert sorted(p.name for p in (tmp_path / name / "checkpoints").iterdir()) == ["1"]
+    resumed = run_together(_requests(tmp_path, resume_=True), progress=False)
+    for a, b in zip(resumed, full, strict=True):
+        assert a.evolution_rows() == b.evolution_rows()
+    with pytest.raises(ValueError, match="time_limit must be > 0"):
+        run_together(_requests(tmp_path / "other"), time_limit=0)
