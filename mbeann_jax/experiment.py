@@ -28,8 +28,8 @@ are left to :func:`mbeann_jax.report.report` (``report(out, out / "report")``).
 The name ``"openai-es"`` adds the fixed-topology OpenAI-ES baseline
 (:mod:`mbeann_jax.openai_es`), run last with the IN-MBEANN preset's task settings and, where
 the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its mean). A partial
-OpenAI-ES run has no checkpoints and is rerun from the start; while any MBEANN run of the
-experiment is unfinished, the baseline waits (action ``"waiting"``).
+OpenAI-ES run resumes from its latest checkpoint (or starts again if it has none yet); while
+any MBEANN run of the experiment is unfinished, the baseline waits (action ``"waiting"``).
 
 Example:
     >>> res = experiment("HalfCheetah-v5", ["mbeann", "split-mbeann"], trials=30,
@@ -65,7 +65,10 @@ class ExperimentResult:
         trials: trials per algorithm.
         seed: the shared seed.
         run_dirs: algorithm -> its run directory.
-        actions: algorithm -> ``"ran"``, ``"resumed"`` or ``"skipped"`` (this call).
+        actions: algorithm -> what this call did: ``"ran"``, ``"resumed"``, ``"skipped"``
+            (complete), ``"rerun"`` (a partial OpenAI-ES run without a checkpoint),
+            ``"waiting"`` (OpenAI-ES, until the MBEANN runs are complete) or ``"deferred"``
+            (not started: the time limit was spent).
         status: algorithm -> ``"complete"`` or ``"partial"`` after this call.
     """
 
@@ -291,7 +294,8 @@ def experiment(
             # Its env-step budget is SPLIT-MBEANN's whole run: wait until that run is done.
             actions[ES_NAME] = "waiting"
         else:
-            rerun = statuses[ES_NAME] == STATUS_PARTIAL
+            resume_es = statuses[ES_NAME] == STATUS_PARTIAL
+            from_checkpoint = resume_es and openai_es.latest_checkpoint(root / ES_NAME) is not None
             openai_es.run_openai_es(
                 task,
                 configs[ES_NAME],
@@ -300,8 +304,10 @@ def experiment(
                 out=root / ES_NAME,
                 env_step_budget=es_budget(),
                 verbose=bool(progress),
+                resume=resume_es,
+                stop_after=stop_after,
             )
-            update(ES_NAME, "rerun" if rerun else "ran")
+            update(ES_NAME, "resumed" if from_checkpoint else ("rerun" if resume_es else "ran"))
     return ExperimentResult(
         out=root,
         task=task,

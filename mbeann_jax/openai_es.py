@@ -72,6 +72,18 @@ and ``n_diverged`` / ``best_ever`` follow; ``center`` is the unperturbed paramet
 of a pair start from the same reset seed (common random numbers, ``common_reset``). The size
 columns are the fixed network's.
 
+Checkpoints and resume: like MBEANN's run loop, a run directory gets ``checkpoints/`` (orbax,
+:mod:`mbeann_jax.checkpoint`; every ``checkpoint_every`` generations, default 10, and after the
+last). A checkpoint holds the whole loop state (ES parameters, Adam state, JAX keys, numpy
+generator states, normalizer sums, generation, per-trial env steps, best-ever records, history
+rows), so ``run_openai_es(..., resume=True)`` continues an interrupted run bit for bit: its
+``history.csv`` and champions equal an uninterrupted run's (timing columns aside). Resuming
+checks that ``config.json`` and the checkpoint describe the requested run (a ``ValueError`` /
+``CheckpointError`` names each differing setting); a damaged checkpoint is a
+``CheckpointError``, never a silent restart. :func:`run_status` says ``"partial"`` for any
+unfinished run; :func:`latest_checkpoint` tells whether it resumes from a checkpoint or (none
+yet) starts again.
+
 Champion files have MBEANN's format (``{"task", "algorithm", "trial", "generation",
 "fitness", "genome", "normalizer"}``): ``trial{k:02d}_gen{g:04d}.json`` is the best perturbed
 network of generation g (with the statistics that generation ran with),
@@ -88,7 +100,7 @@ import json
 import math
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -855,11 +867,16 @@ def _step_functions(
 
 
 class _RunWriter:
-    """Writes a run directory: ``config.json``, ``history.csv`` (flushed per generation) and
-    champion files (MBEANN's format)."""
+    """Writes a run directory: ``config.json``, ``history.csv`` (flushed per generation; it
+    starts with ``rows``, a resumed run's earlier rows) and champion files (MBEANN's format)."""
 
     def __init__(
-        self, out: Path, config: OpenAIESConfig, topology: FixedTopology, meta: dict[str, Any]
+        self,
+        out: Path,
+        config: OpenAIESConfig,
+        topology: FixedTopology,
+        meta: dict[str, Any],
+        rows: Sequence[dict[str, Any]] = (),
     ) -> None:
         self.out, self.config, self.topology = out, config, topology
         (out / "champions").mkdir(parents=True, exist_ok=True)
@@ -869,6 +886,8 @@ class _RunWriter:
         self._file = (out / "history.csv").open("w", newline="")
         self._csv = csv.DictWriter(self._file, fieldnames=list(HISTORY_COLUMNS))
         self._csv.writeheader()
+        for r in rows:  # the rows of a resumed run's checkpoint
+            self._csv.writerow(r)
         self._file.flush()
 
     def row(self, row: dict[str, Any]) -> None:
@@ -937,6 +956,266 @@ def _fitness_stats(f: np.ndarray) -> dict[str, float]:
     }
 
 
+# ---------------------------------------------------------------------- checkpoints
+
+DEFAULT_CHECKPOINT_EVERY = 10
+""":func:`run_openai_es`'s default checkpoint interval (generations), as MBEANN's ``Config``."""
+
+KEEP_CHECKPOINTS = 2
+"""How many checkpoints a run directory keeps (the newest)."""
+
+CHECKPOINT_KIND = "mbeann_jax.openai_es_state"
+"""``meta["kind"]`` of an OpenAI-ES checkpoint (``meta["format"]`` is ``checkpoint.FORMAT``)."""
+
+
+def _run_identity(
+    config: OpenAIESConfig, trials: int, seed: int, env_step_budget: int | None
+) -> dict[str, Any]:
+    """What makes two runs the same run: settings, trials, seed and budget."""
+    budget = None if env_step_budget is None else int(env_step_budget)
+    return {
+        "config": config.to_json(),
+        "trials": int(trials),
+        "seed": int(seed),
+        "env_step_budget": budget,
+    }
+
+
+def _identity_difference(saved: dict[str, Any], wanted: dict[str, Any]) -> list[str]:
+    """``"key: saved in the run, wanted requested"`` for every difference (settings by name)."""
+    diff = [
+        f"{k}: {saved.get(k)!r} in the run, {v!r} requested"
+        for k, v in wanted.items()
+        if k != "config" and saved.get(k) != v
+    ]
+    got, want = saved.get("config", {}), wanted["config"]
+    if not isinstance(got, dict):
+        got = {}
+    diff += [
+        f"{k}: {got.get(k)!r} in the run, {want.get(k)!r} requested"
+        for k in sorted(set(got) | set(want))
+        if got.get(k) != want.get(k)
+    ]
+    return diff
+
+
+def _check_identity(path: Path, saved: dict[str, Any], wanted: dict[str, Any]) -> None:
+    diff = _identity_difference(saved, wanted)
+    if diff:
+        raise ValueError(
+            f"{path} holds a different run than requested ({'; '.join(diff)}); use another "
+            "output directory or the same settings"
+        )
+
+
+def latest_checkpoint(run_dir: str | Path) -> int | None:
+    """The newest complete checkpoint step of an OpenAI-ES run directory.
+
+    Args:
+      run_dir: the run directory (its checkpoints are in ``checkpoints/``).
+
+    Returns:
+      The step (the number of generations it holds), or None without a complete checkpoint.
+    """
+    from mbeann_jax import checkpoint as ckpt
+
+    directory = Path(run_dir) / "checkpoints"
+    try:
+        return ckpt.latest_step(directory)
+    except Exception as e:  # orbax on an unreadable directory
+        raise ckpt.CheckpointError(f"cannot read the checkpoints in {directory}: {e}") from e
+
+
+@dataclasses.dataclass
+class _Loop:
+    """Everything :func:`run_openai_es`'s loop carries from one generation to the next."""
+
+    state: OpenAIESState  # (K, ...) ES parameters, Adam state, tell counter
+    keys: jax.Array  # (K, 2) the trials' JAX keys
+    rngs: list[np.random.Generator]  # reset seeds and record masks
+    stats: list[Any]  # RunningStat per trial (None without normalization)
+    generation: int
+    env_steps_total: np.ndarray  # (K,) int64
+    active: np.ndarray  # (K,) bool: below the budget
+    best_fit: np.ndarray  # (K,) float64, -inf before the first finite episode
+    best_gen: np.ndarray  # (K,) int64, -1 before
+    best_params: np.ndarray  # (K, D) float32
+    best_stats: list[Any]  # the statistics the best episode ran with
+    rows: list[dict[str, Any]]
+
+
+def _stat_arrays(stats: list[Any]) -> dict[str, np.ndarray]:
+    return {
+        "sum": np.stack([st.sum for st in stats]).astype(np.float64),
+        "sumsq": np.stack([st.sumsq for st in stats]).astype(np.float64),
+        "count": np.array([st.count for st in stats], np.float64),
+    }
+
+
+def _stats_from(a: dict[str, Any], k_trials: int, obs_dim: int) -> list[Any]:
+    from mbeann_jax import checkpoint as ckpt
+    from mbeann_jax.normalizer import RunningStat
+
+    s, sq, c = (np.asarray(a[n], np.float64) for n in ("sum", "sumsq", "count"))
+    if s.shape != (k_trials, obs_dim) or sq.shape != s.shape or c.shape != (k_trials,):
+        raise ckpt.CheckpointError(
+            f"normalizer statistics of shapes {s.shape}, {sq.shape}, {c.shape} in the "
+            f"checkpoint, expected ({k_trials}, {obs_dim})"
+        )
+    return [RunningStat(s[k].copy(), sq[k].copy(), float(c[k])) for k in range(k_trials)]
+
+
+def _json_value(v: Any) -> Any:
+    """A history value for JSON: numpy scalars as Python ones, NaN / inf as None."""
+    if isinstance(v, np.generic):
+        v = v.item()
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def _loop_to_checkpoint(
+    loop: _Loop, identity: dict[str, Any]
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Split the loop state into orbax items (arrays, JSON metadata)."""
+    from mbeann_jax import checkpoint as ckpt
+
+    leaves, treedef = jax.tree_util.tree_flatten(loop.state)
+    arrays: dict[str, Any] = {
+        "es": {f"leaf{i:03d}": np.asarray(x) for i, x in enumerate(leaves)},
+        "keys": np.asarray(loop.keys),
+        "env_steps_total": np.asarray(loop.env_steps_total, np.int64),
+        "active": np.asarray(loop.active, np.int8),
+        "best_fitness": np.asarray(loop.best_fit, np.float64),
+        "best_generation": np.asarray(loop.best_gen, np.int64),
+        "best_params": np.asarray(loop.best_params, np.float32),
+    }
+    if loop.stats[0] is not None:
+        arrays["stat"] = _stat_arrays(loop.stats)
+        arrays["best_stat"] = _stat_arrays(loop.best_stats)
+    meta = {
+        "kind": CHECKPOINT_KIND,
+        "run": identity,
+        "generation": int(loop.generation),
+        "es_treedef": str(treedef),
+        "rngs": [ckpt.rng_state_to_json(r) for r in loop.rngs],
+        "history": [{k: _json_value(v) for k, v in r.items()} for r in loop.rows],
+    }
+    return arrays, meta
+
+
+def _restore(path: Path, identity: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """The latest checkpoint of ``path`` (None if the run has none), checked to be this run's.
+
+    Raises:
+      CheckpointError: a damaged checkpoint, a checkpoint directory with no complete step, or
+        a checkpoint of another run.
+    """
+    from mbeann_jax import checkpoint as ckpt
+
+    directory = path / "checkpoints"
+    step = latest_checkpoint(path)
+    if step is None:
+        if directory.is_dir() and any(directory.iterdir()):
+            raise ckpt.CheckpointError(
+                f"{directory} holds no complete checkpoint (damaged or partial); move it away "
+                "to start the run again"
+            )
+        return None
+    arrays, meta, _ = ckpt.restore_checkpoint(directory, step)
+    if meta.get("kind") != CHECKPOINT_KIND:
+        raise ckpt.CheckpointError(f"checkpoint {step} in {directory} is not an OpenAI-ES one")
+    saved = meta.get("run")
+    diff = _identity_difference(saved if isinstance(saved, dict) else {}, identity)
+    if diff:
+        raise ckpt.CheckpointError(
+            f"checkpoint {step} in {directory} belongs to another run ({'; '.join(diff)})"
+        )
+    if meta.get("generation") != step:
+        raise ckpt.CheckpointError(
+            f"checkpoint {step} in {directory} holds generation {meta.get('generation')!r}"
+        )
+    return arrays, meta
+
+
+def _loop_from_checkpoint(
+    arrays: dict[str, Any], meta: dict[str, Any], template: _Loop, normalize: bool
+) -> _Loop:
+    """Rebuild the loop state; ``template`` (a fresh start) gives the shapes and structure."""
+    from mbeann_jax import checkpoint as ckpt
+
+    k_trials, d = template.best_params.shape
+    obs_dim = None if template.stats[0] is None else template.stats[0].sum.shape[0]
+    try:
+        leaves, treedef = jax.tree_util.tree_flatten(template.state)
+        if meta["es_treedef"] != str(treedef) or len(arrays["es"]) != len(leaves):
+            raise ckpt.CheckpointError(
+                f"the checkpoint's ES state has structure {meta['es_treedef']}, this run {treedef}"
+            )
+        restored = []
+        for i, ref in enumerate(leaves):
+            a = np.asarray(arrays["es"][f"leaf{i:03d}"])
+            if a.shape != ref.shape or a.dtype != ref.dtype:
+                raise ckpt.CheckpointError(
+                    f"ES state leaf {i} is {a.dtype}{a.shape} in the checkpoint, this run "
+                    f"needs {ref.dtype}{ref.shape}"
+                )
+            restored.append(jnp.asarray(a))
+        keys = np.asarray(arrays["keys"])
+        if keys.shape != template.keys.shape or keys.dtype != template.keys.dtype:
+            raise ckpt.CheckpointError(f"JAX keys of shape {keys.shape} in the checkpoint")
+        vectors = {
+            "env_steps_total": (np.int64, (k_trials,)),
+            "active": (np.int8, (k_trials,)),
+            "best_fitness": (np.float64, (k_trials,)),
+            "best_generation": (np.int64, (k_trials,)),
+            "best_params": (np.float32, (k_trials, d)),
+        }
+        v = {}
+        for name, (dt, shape) in vectors.items():
+            v[name] = np.asarray(arrays[name]).astype(dt)
+            if v[name].shape != shape:
+                raise ckpt.CheckpointError(
+                    f"{name} has shape {v[name].shape} in the checkpoint, expected {shape}"
+                )
+        if normalize:
+            stats = _stats_from(arrays["stat"], k_trials, obs_dim)
+            best_stats = _stats_from(arrays["best_stat"], k_trials, obs_dim)
+        else:
+            stats, best_stats = [None] * k_trials, [None] * k_trials
+        rngs = [ckpt.rng_from_json(r) for r in meta["rngs"]]
+        if len(rngs) != k_trials:
+            raise ckpt.CheckpointError(
+                f"{len(rngs)} generators in the checkpoint, {k_trials} trials"
+            )
+        rows = [{k: (math.nan if x is None else x) for k, x in r.items()} for r in meta["history"]]
+        generation = int(meta["generation"])
+    except (KeyError, TypeError) as e:
+        raise ckpt.CheckpointError(f"the checkpoint is incomplete: missing {e}") from None
+    return _Loop(
+        state=jax.tree_util.tree_unflatten(treedef, restored),
+        keys=jnp.asarray(keys),
+        rngs=rngs,
+        stats=stats,
+        generation=generation,
+        env_steps_total=v["env_steps_total"],
+        active=v["active"].astype(bool),
+        best_fit=v["best_fitness"],
+        best_gen=v["best_generation"],
+        best_params=v["best_params"],
+        best_stats=best_stats,
+        rows=rows,
+    )
+
+
+def _check_count(name: str, value: Any, minimum: int) -> None:
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum} or None, got {value!r}")
+
+
+# ---------------------------------------------------------------------- the run
+
+
 def run_openai_es(
     task: str,
     config: OpenAIESConfig | None = None,
@@ -947,6 +1226,9 @@ def run_openai_es(
     backend: str | None = None,
     evaluator: Any = None,
     verbose: bool = False,
+    resume: bool = False,
+    checkpoint_every: int | None = None,
+    stop_after: int | None = None,
 ) -> ESHistory:
     """Run K independent OpenAI-ES trials batched on the device; optionally write a run dir.
 
@@ -959,13 +1241,25 @@ def run_openai_es(
     returns (diverged episodes count as -inf), then each trial's normalizer adds its recorded,
     non-diverged episodes.
 
+    Checkpoints: with ``out``, the whole loop state is saved to ``out/checkpoints/`` (orbax,
+    :mod:`mbeann_jax.checkpoint`, the newest :data:`KEEP_CHECKPOINTS` kept) after every
+    ``checkpoint_every``-th generation and after the last one. Step ``g`` holds what generation
+    ``g`` needs: the ES state of every trial (parameters, optax Adam state, ``tell`` counter),
+    the JAX keys, every trial's numpy generator state, the normalizer sums, the generation
+    counter, the per-trial env steps and budget flags, the best-ever fitness, generation,
+    parameters and statistics, and the history rows so far. ``resume=True`` continues from the
+    latest checkpoint bit for bit: ``history.csv`` is rewritten from the checkpoint's rows and
+    the run goes on, so the finished directory equals an uninterrupted run's (timing columns
+    aside); the ``_best`` champion files are rewritten from the checkpoint's records.
+
     Args:
       task: task name.
       config: the settings; None uses :func:`preset` of ``task``. ``config.task`` must equal
         ``task``.
       trials: K.
       seed: base seed.
-      out: run directory to write (``config.json``, ``history.csv``, ``champions/``), or None.
+      out: run directory to write (``config.json``, ``history.csv``, ``champions/``,
+        ``checkpoints/``), or None.
       env_step_budget: if given, each trial runs until its cumulative env steps reach this
         budget (``config.generations`` is then ignored); the generation that crosses the
         budget is the trial's last row. Use an MBEANN run's final ``env_steps`` to compare at
@@ -974,19 +1268,36 @@ def run_openai_es(
       evaluator: the evaluator to use; None takes ``evaluation.get_evaluator`` of
         ``config.evaluator_config()`` (cached: runs in one process share compiled programs).
       verbose: print one line per generation and trial.
+      resume: continue the run in ``out`` from its latest checkpoint. Its ``config.json``
+        must describe this run (settings, trials, seed, budget), and so must the checkpoint.
+        A directory without ``config.json``, or with partial files but no checkpoint (e.g. a
+        run of a version without checkpoints), starts from scratch. False (the default)
+        always starts from scratch, replacing whatever run ``out`` held, its checkpoints
+        included.
+      checkpoint_every: checkpoint after every this many generations (0: only after the
+        last); None is :data:`DEFAULT_CHECKPOINT_EVERY`.
+      stop_after: stop after this many generations in this call, without a final checkpoint
+        or final-centre files (an interruption, for tests); None runs to the end.
 
     Returns:
-      The :class:`ESHistory`.
+      The :class:`ESHistory` (all rows, those before a resume included).
 
     Raises:
-      ValueError: on a task mismatch, trials < 1, or a budget < 1.
+      ValueError: on a task mismatch, trials < 1, a budget < 1, bad ``checkpoint_every`` /
+        ``stop_after``, ``resume`` without ``out``, or, when resuming, a ``config.json`` of
+        another run (the message names every differing setting).
+      mbeann_jax.checkpoint.CheckpointError: when resuming from a damaged checkpoint, a
+        checkpoint directory without a complete step, or a checkpoint of another run.
 
     Example:
       >>> hist = run_openai_es("PointReach-v0", preset("PointReach-v0", generations=3))
       >>> len(hist.rows)
       3
     """
+    import shutil
+
     from mbeann_jax.evaluation import get_evaluator
+    from mbeann_jax.history_io import load_config
     from mbeann_jax.normalizer import RunningStat, usable_episodes
 
     if config is None:
@@ -999,6 +1310,22 @@ def run_openai_es(
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if env_step_budget is not None and int(env_step_budget) < 1:
         raise ValueError(f"env_step_budget must be >= 1, got {env_step_budget!r}")
+    _check_count("checkpoint_every", checkpoint_every, 0)
+    _check_count("stop_after", stop_after, 1)
+    if resume and out is None:
+        raise ValueError("resume=True needs the run directory `out`")
+    every = DEFAULT_CHECKPOINT_EVERY if checkpoint_every is None else int(checkpoint_every)
+    identity = _run_identity(config, trials, seed, env_step_budget)
+    budget = identity["env_step_budget"]
+
+    # Resume: check the run's identity and read the checkpoint before compiling anything.
+    restored = None
+    if resume:
+        path = Path(out)
+        saved = load_config(path)
+        if saved:
+            _check_identity(path, saved, identity)
+        restored = _restore(path, identity)  # None: no checkpoint, start from scratch
 
     if evaluator is None:
         evaluator = get_evaluator(task, config.evaluator_config(), config.backend)
@@ -1022,27 +1349,48 @@ def run_openai_es(
     p0 = np.stack(
         [init_params(topology, r, config.hidden_init_scale, config.output_init_std) for r in rngs]
     )
-    keys = jnp.stack([jax.random.PRNGKey(seed + k) for k in range(k_trials)])
-    state = fns.init(jnp.asarray(p0))
     stats = [RunningStat.zeros(obs_dim) if config.normalize else None for _ in range(k_trials)]
+    loop = _Loop(
+        state=fns.init(jnp.asarray(p0)),
+        keys=jnp.stack([jax.random.PRNGKey(seed + k) for k in range(k_trials)]),
+        rngs=rngs,
+        stats=stats,
+        generation=0,
+        env_steps_total=np.zeros(k_trials, np.int64),
+        active=np.ones(k_trials, bool),
+        best_fit=np.full(k_trials, -np.inf),
+        best_gen=np.full(k_trials, -1, np.int64),
+        best_params=p0.copy(),
+        best_stats=[None if st is None else st.copy() for st in stats],
+        rows=[],
+    )
+    if restored is not None:
+        loop = _loop_from_checkpoint(*restored, template=loop, normalize=config.normalize)
 
     writer = None
+    checkpoints = None
     if out is not None:
+        checkpoints = Path(out) / "checkpoints"
+        if restored is None and checkpoints.exists():
+            shutil.rmtree(checkpoints)  # a fresh start: another run's state must not survive
         meta = {
             "trials": k_trials,
             "seed": seed,
-            "env_step_budget": None if env_step_budget is None else int(env_step_budget),
+            "env_step_budget": budget,
             "network": topology.to_json(),
             "episodes_per_generation": m,
             "versions": _versions(),
         }
-        writer = _RunWriter(Path(out), config, topology, meta)
+        writer = _RunWriter(Path(out), config, topology, meta, loop.rows)
+        for k in np.flatnonzero(loop.best_gen >= 0):  # the checkpoint's best-ever records
+            args = (int(k), int(loop.best_gen[k]), loop.best_fit[k], loop.best_params[k])
+            writer.champion(f"trial{k:02d}_best", *args, loop.best_stats[k])
 
-    rows: list[dict[str, Any]] = []
-    env_steps_total = np.zeros(k_trials, np.int64)
-    active = np.ones(k_trials, bool)
-    best_fit = np.full(k_trials, -np.inf)
-    best_params = p0.copy()
+    def done() -> bool:
+        return not (
+            loop.active.any() and (budget is not None or loop.generation < config.generations)
+        )
+
     sizes = {
         "best_hidden": topology.n_hidden,
         "best_links": topology.n_links,
@@ -1051,12 +1399,15 @@ def run_openai_es(
         "mean_links": float(topology.n_links),
         "mean_operons": float(topology.n_operons),
     }
-    generation = 0
+    ran = 0
     try:
-        while active.any() and (env_step_budget is not None or generation < config.generations):
+        while not done():
+            if stop_after is not None and ran >= stop_after:
+                break
+            generation, stats = loop.generation, loop.stats
             t0 = time.perf_counter()
-            keys, noise, cand, pop = fns.ask(state, keys)
-            seeds, record = _episode_inputs(rngs, config)
+            loop.keys, noise, cand, pop = fns.ask(loop.state, loop.keys)
+            seeds, record = _episode_inputs(loop.rngs, config)
             if config.normalize:
                 mean = np.stack([st.mean for st in stats])
                 std = np.stack([st.std for st in stats])
@@ -1076,7 +1427,9 @@ def run_openai_es(
             fitness = np.where(
                 res.diverged.reshape(k_trials, m) | ~np.isfinite(returns), -np.inf, returns
             )
-            state, _ = fns.tell(state, noise, jnp.asarray(fitness[:, : 2 * n], jnp.float32))
+            loop.state, _ = fns.tell(
+                loop.state, noise, jnp.asarray(fitness[:, : 2 * n], jnp.float32)
+            )
             cand_np = np.asarray(cand)
             stats_used = [None if st is None else st.copy() for st in stats]
             if config.normalize:
@@ -1090,17 +1443,20 @@ def run_openai_es(
                     u = use[k]
                     stats[k].increment(osum[k][u].sum(0), osq[k][u].sum(0), ocnt[k][u].sum())
             env_steps = res.lengths.reshape(k_trials, m).sum(axis=1)
-            env_steps_total += env_steps
-            jax.block_until_ready(state)
+            loop.env_steps_total += env_steps
+            jax.block_until_ready(loop.state)
             t_host += time.perf_counter() - t0
 
-            for k in np.flatnonzero(active):
+            best_fit = loop.best_fit
+            for k in np.flatnonzero(loop.active):
                 f = fitness[k, : 2 * n]
                 i_best = int(np.argmax(f))
                 improved = bool(np.isfinite(f[i_best]) and f[i_best] > best_fit[k])
                 if improved:
                     best_fit[k] = f[i_best]
-                    best_params[k] = cand_np[k, i_best]
+                    loop.best_params[k] = cand_np[k, i_best]
+                    loop.best_gen[k] = generation
+                    loop.best_stats[k] = stats_used[k]
                 row = {"generation": generation, "trial": int(k), "seed": seed + int(k)}
                 row.update(_fitness_stats(f))
                 row.update(sizes)
@@ -1108,14 +1464,14 @@ def run_openai_es(
                     env_steps=int(env_steps[k]),
                     time_eval=res.eval_seconds,
                     time_host=t_host,
-                    time_compile=res.compile_seconds + (setup_compile if generation == 0 else 0),
+                    time_compile=res.compile_seconds + (setup_compile if ran == 0 else 0),
                     time_transfer=res.transfer_seconds,
                     n_diverged=int(np.sum(~np.isfinite(fitness[k]))),
                     best_ever=float(best_fit[k]) if np.isfinite(best_fit[k]) else float("nan"),
                     center=float(fitness[k, 2 * n]) if config.eval_center else float("nan"),
-                    env_steps_total=int(env_steps_total[k]),
+                    env_steps_total=int(loop.env_steps_total[k]),
                 )
-                rows.append(row)
+                loop.rows.append(row)
                 if writer is not None:
                     writer.row(row)
                     args = (int(k), generation, f[i_best], cand_np[k, i_best], stats_used[k])
@@ -1131,23 +1487,31 @@ def run_openai_es(
                     )
             if writer is not None:
                 writer.flush()
-            if env_step_budget is not None:
-                active &= env_steps_total < int(env_step_budget)
-            generation += 1
-        final_params = np.asarray(state.params)
-        if writer is not None:
+            if budget is not None:
+                loop.active &= loop.env_steps_total < budget
+            loop.generation += 1
+            ran += 1
+            if checkpoints is not None and (done() or (every > 0 and loop.generation % every == 0)):
+                from mbeann_jax import checkpoint as ckpt
+
+                arrays, ck_meta = _loop_to_checkpoint(loop, identity)
+                ckpt.save_checkpoint(
+                    checkpoints, loop.generation, arrays, ck_meta, KEEP_CHECKPOINTS
+                )
+        final_params = np.asarray(loop.state.params)
+        if writer is not None and done():
             for k in range(k_trials):
                 name = f"trial{k:02d}_final_center"
-                writer.champion(name, k, generation - 1, None, final_params[k], stats[k])
+                writer.champion(name, k, loop.generation - 1, None, final_params[k], loop.stats[k])
     finally:
         if writer is not None:
             writer.close()
     return ESHistory(
-        rows=rows,
+        rows=loop.rows,
         params=final_params,
-        best_fitness=best_fit,
-        best_params=best_params,
-        normalizers=stats,
+        best_fitness=loop.best_fit,
+        best_params=loop.best_params,
+        normalizers=loop.stats,
         topology=topology,
     )
 
@@ -1161,8 +1525,10 @@ def run_status(
 ) -> str:
     """Whether an OpenAI-ES run directory is new, partial or complete for these settings.
 
-    Mirrors ``experiment.run_status``; an OpenAI-ES run has no checkpoints, so a partial run
-    is started again from scratch.
+    Mirrors ``experiment.run_status``. A partial run is resumable: ``run_openai_es(...,
+    resume=True)`` continues it from its latest checkpoint (:func:`latest_checkpoint`), or
+    starts it again when it has none (a run interrupted before its first checkpoint, or
+    written by a version without checkpoints).
 
     Args:
       run_dir: the run directory.
@@ -1173,7 +1539,8 @@ def run_status(
 
     Returns:
       ``"new"`` (no ``config.json``), ``"partial"`` or ``"complete"`` (every trial has all
-      generations, or with a budget, reached it).
+      generations, or with a budget, reached it; and, in a run with checkpoints, its
+      ``final_center`` files are written).
 
     Raises:
       ValueError: if the directory holds a run of other settings, trials, seed or budget.
@@ -1184,24 +1551,9 @@ def run_status(
     saved = load_config(path)
     if not saved:
         return "new"
-    budget = None if env_step_budget is None else int(env_step_budget)
-    wanted = {"trials": int(trials), "seed": int(seed), "env_step_budget": budget}
-    diff = [
-        f"{k}: {saved.get(k)!r} in the run, {v!r} requested"
-        for k, v in wanted.items()
-        if saved.get(k) != v
-    ]
-    got, want = saved.get("config", {}), config.to_json()
-    diff += [
-        f"{k}: {got.get(k)!r} in the run, {want.get(k)!r} requested"
-        for k in sorted(set(got) | set(want))
-        if got.get(k) != want.get(k)
-    ]
-    if diff:
-        raise ValueError(
-            f"{path} holds a different run than requested ({'; '.join(diff)}); use another "
-            "output directory or the same settings"
-        )
+    identity = _run_identity(config, trials, seed, env_step_budget)
+    budget = identity["env_step_budget"]
+    _check_identity(path, saved, identity)
     if not (path / "history.csv").exists():
         return "partial"
     h = read_history(path / "history.csv")
@@ -1211,6 +1563,11 @@ def run_status(
             if not set(range(config.generations)) <= set(h["generation"][mine].tolist()):
                 return "partial"
         elif not mine.any() or h["env_steps_total"][mine].max() < budget:
+            return "partial"
+    finals = [path / "champions" / f"trial{k:02d}_final_center.json" for k in range(int(trials))]
+    if not all(p.exists() for p in finals) and (path / "checkpoints").is_dir():
+        # Stopped after the last rows, before the final files: the last checkpoint has them.
+        if latest_checkpoint(path) is not None:
             return "partial"
     return "complete"
 

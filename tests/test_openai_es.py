@@ -1,4 +1,5 @@
-"""Tests of the OpenAI-ES baseline: fitness shaping, the strategy, the network mapping, a run."""
+"""Tests of the OpenAI-ES baseline: fitness shaping, the strategy, the network mapping, a run,
+checkpoints and resume."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mbeann_jax import checkpoint as ckpt
 from mbeann_jax import openai_es as oe
+from mbeann_jax.evolution import TIMING_COLUMNS
 from mbeann_jax.genome import Genome
 from mbeann_jax.history_io import load_champion, load_run
 from mbeann_jax.phenotype import compile_population
@@ -251,6 +254,174 @@ def test_trial_k_equals_a_single_trial_run_with_seed_plus_k(toy_run):
         assert row["env_steps_total"] == history.column("env_steps_total")[1, g]
         assert row["best"] == pytest.approx(history.column("best")[1, g], abs=1e-4)
         assert row["center"] == pytest.approx(history.column("center")[1, g], abs=1e-4)
+
+
+# ---------------------------------------------------------------------- checkpoints and resume
+
+
+def _csv_rows(path):
+    """history.csv's rows as strings, timing columns left out."""
+    import csv
+
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
+
+
+def _json(path):
+    return json.loads(path.read_text())
+
+
+def _generations_run(capsys):
+    """The generations a ``verbose=True`` call printed (one line per generation and trial)."""
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("gen ")]
+    return sorted({int(ln.split()[1]) for ln in lines})
+
+
+def test_interrupted_then_resumed_equals_uninterrupted(toy_run, tmp_path, capsys):
+    config, full_dir, full = toy_run
+    # The uninterrupted run checkpointed with the default interval: after 10 and 20 gens.
+    assert sorted(p.name for p in (full_dir / "checkpoints").iterdir()) == ["10", "20"]
+    out = tmp_path / "interrupted"
+    args = dict(trials=2, seed=5, out=out, checkpoint_every=4)
+    part = oe.run_openai_es(TASK, config, stop_after=7, **args)
+    # Crash after generation 6 (checkpoint at 4): rows 0..6 written, no final files.
+    assert [r["generation"] for r in part.rows[::2]] == list(range(7))
+    assert len(_csv_rows(out / "history.csv")) == 14
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["4"]
+    assert not (out / "champions" / "trial00_final_center.json").exists()
+    assert oe.run_status(out, config, trials=2, seed=5) == "partial"
+    assert oe.latest_checkpoint(out) == 4
+    capsys.readouterr()
+
+    resumed = oe.run_openai_es(TASK, config, resume=True, verbose=True, **args)
+    assert _generations_run(capsys) == list(range(4, 20))  # continued, not restarted
+    drop = set(TIMING_COLUMNS)
+    strip = [{k: v for k, v in r.items() if k not in drop} for r in resumed.rows]
+    assert strip == [{k: v for k, v in r.items() if k not in drop} for r in full.rows]
+    assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
+    for name in (
+        "trial00_best.json",
+        "trial01_best.json",
+        "trial00_gen0005.json",
+        "trial01_gen0019.json",
+        "trial00_final_center.json",
+        "trial01_final_center.json",
+    ):
+        assert _json(out / "champions" / name) == _json(full_dir / "champions" / name), name
+    np.testing.assert_array_equal(resumed.params, full.params)
+    np.testing.assert_array_equal(resumed.best_params, full.best_params)
+    np.testing.assert_array_equal(resumed.normalizers[1].sum, full.normalizers[1].sum)
+    assert oe.run_status(out, config, trials=2, seed=5) == "complete"
+    # A finished run resumes to itself without running a generation; a best-ever file
+    # damaged after the last checkpoint is rewritten from the checkpoint's record.
+    (out / "champions" / "trial00_best.json").write_text(json.dumps({"stale": True}))
+    again = oe.run_openai_es(TASK, config, resume=True, verbose=True, **args)
+    assert _generations_run(capsys) == []
+    assert len(again.rows) == 40
+    best = "trial00_best.json"
+    assert _json(out / "champions" / best) == _json(full_dir / "champions" / best)
+    np.testing.assert_array_equal(again.params, full.params)
+    assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
+    # Stopped between the last rows and the final files: partial, and resume writes them.
+    for k in range(2):
+        (out / "champions" / f"trial{k:02d}_final_center.json").unlink()
+    assert oe.run_status(out, config, trials=2, seed=5) == "partial"
+    oe.run_openai_es(TASK, config, resume=True, **args)
+    final = "trial01_final_center.json"
+    assert _json(out / "champions" / final) == _json(full_dir / "champions" / final)
+
+
+def test_budget_run_resumes_its_env_step_counters(toy_run, tmp_path):
+    config, _, full = toy_run
+    steps = full.column("env_steps_total")
+    budget = int(steps[1, 4]) - 1  # as in test_budget_stops_each_trial_after_crossing_it
+    last = [int(np.argmax(steps[k] >= budget)) for k in range(2)]
+    out = tmp_path / "budget"
+    args = dict(trials=2, seed=5, out=out, env_step_budget=budget, checkpoint_every=2)
+    oe.run_openai_es(TASK, config, stop_after=3, **args)
+    assert oe.run_status(out, config, 2, 5, env_step_budget=budget) == "partial"
+    resumed = oe.run_openai_es(TASK, config, resume=True, **args)
+    want = [r for r in full.rows if r["generation"] <= last[r["trial"]]]
+    drop = set(TIMING_COLUMNS)
+    assert [{k: v for k, v in r.items() if k not in drop} for r in resumed.rows] == [
+        {k: v for k, v in r.items() if k not in drop} for r in want
+    ]
+    assert oe.run_status(out, config, 2, 5, env_step_budget=budget) == "complete"
+
+
+def test_resume_without_checkpoint_restarts_cleanly(toy_run, tmp_path, capsys):
+    config, full_dir, _ = toy_run
+    short = config.replace(generations=3)
+    out = tmp_path / "early"
+    # checkpoint_every=0: only after the last generation, so the interrupted run has none.
+    oe.run_openai_es(TASK, short, trials=2, seed=5, out=out, checkpoint_every=0, stop_after=1)
+    assert not (out / "checkpoints").exists()
+    assert oe.run_status(out, short, trials=2, seed=5) == "partial"
+    capsys.readouterr()
+    oe.run_openai_es(
+        TASK, short, trials=2, seed=5, out=out, checkpoint_every=0, resume=True, verbose=True
+    )
+    assert _generations_run(capsys) == [0, 1, 2]
+    # The first 3 generations of the 20-generation run (rows are generation-major).
+    assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")[:6]
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["3"]
+    assert oe.run_status(out, short, trials=2, seed=5) == "complete"
+
+
+def test_resume_of_another_run_names_the_difference(toy_run, tmp_path):
+    config, full_dir, _ = toy_run
+    out = tmp_path / "other"
+    shutil.copytree(full_dir, out)
+    with pytest.raises(ValueError, match="sigma: 0.05 in the run, 0.06 requested"):
+        oe.run_openai_es(TASK, config.replace(sigma=0.06), trials=2, seed=5, out=out, resume=True)
+    with pytest.raises(ValueError, match="trials: 2 in the run, 3 requested"):
+        oe.run_openai_es(TASK, config, trials=3, seed=5, out=out, resume=True)
+    with pytest.raises(ValueError, match="env_step_budget: None in the run, 500 requested"):
+        oe.run_openai_es(TASK, config, trials=2, seed=5, out=out, env_step_budget=500, resume=True)
+    # config.json edited to the new settings, but the checkpoint holds the old run.
+    data = _json(out / "config.json")
+    data["config"]["sigma"] = 0.06
+    (out / "config.json").write_text(json.dumps(data))
+    other = config.replace(sigma=0.06)
+    with pytest.raises(ckpt.CheckpointError, match="another run.*sigma: 0.05 in the run"):
+        oe.run_openai_es(TASK, other, trials=2, seed=5, out=out, resume=True)
+    with pytest.raises(ValueError, match="resume=True needs"):
+        oe.run_openai_es(TASK, config, resume=True)
+
+
+def test_resume_from_damaged_checkpoints_is_an_error(toy_run, tmp_path):
+    config, full_dir, _ = toy_run
+    args = dict(trials=2, seed=5, resume=True)
+    # Only a partial step (a save that never finished: orbax's temporary directory).
+    out = tmp_path / "partial_step"
+    shutil.copytree(full_dir, out)
+    shutil.rmtree(out / "checkpoints" / "20")
+    (out / "checkpoints" / "10").rename(out / "checkpoints" / "10.orbax-checkpoint-tmp-1")
+    assert oe.latest_checkpoint(out) is None
+    with pytest.raises(ckpt.CheckpointError, match="no complete checkpoint"):
+        oe.run_openai_es(TASK, config, out=out, **args)
+    # A complete step whose array files are garbage.
+    out = tmp_path / "garbage"
+    shutil.copytree(full_dir, out)
+    shutil.rmtree(out / "checkpoints" / "10")
+    damaged = 0
+    for f in (out / "checkpoints" / "20" / "arrays").rglob("*"):
+        if f.is_file() and "d" in f.parent.name:
+            f.write_bytes(b"garbage")
+            damaged += 1
+    assert damaged > 0
+    with pytest.raises(ckpt.CheckpointError, match="damaged"):
+        oe.run_openai_es(TASK, config, out=out, **args)
+    # The run directory was left as it was: nothing deleted, nothing restarted.
+    assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
+    assert (out / "checkpoints" / "20").is_dir()
+
+
+def test_checkpoint_arguments_are_checked():
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        oe.run_openai_es(TASK, oe.preset(TASK), checkpoint_every=-1)
+    with pytest.raises(ValueError, match="stop_after"):
+        oe.run_openai_es(TASK, oe.preset(TASK), stop_after=0)
 
 
 def test_config_and_preset_validation():
