@@ -942,6 +942,25 @@ def _episode_inputs(
     return seeds, record
 
 
+def _keep_finished(active: np.ndarray, new: Any, old: Any) -> Any:
+    """The batched ES state with the trials that are no longer active left as they were.
+
+    A trial that has spent its env-step budget is still evaluated (the batch keeps its shape)
+    but no longer updated: its parameters, Adam state and normalizer stay those of its last
+    recorded generation, so its final centre is the one its history ends with.
+    """
+    if active.all():
+        return new
+    keep = jnp.asarray(active)
+
+    def pick(n: Any, o: Any) -> Any:
+        if n.ndim == 0 or n.shape[0] != keep.shape[0]:
+            return n
+        return jnp.where(keep.reshape(keep.shape + (1,) * (n.ndim - 1)), n, o)
+
+    return jax.tree_util.tree_map(pick, new, old)
+
+
 def _fitness_stats(f: np.ndarray) -> dict[str, float]:
     """best / mean / std / min of one trial's finite fitness values (NaN if there are none)."""
     finite = f[np.isfinite(f)]
@@ -1427,9 +1446,10 @@ def run_openai_es(
             fitness = np.where(
                 res.diverged.reshape(k_trials, m) | ~np.isfinite(returns), -np.inf, returns
             )
-            loop.state, _ = fns.tell(
+            new_state, _ = fns.tell(
                 loop.state, noise, jnp.asarray(fitness[:, : 2 * n], jnp.float32)
             )
+            loop.state = _keep_finished(loop.active, new_state, loop.state)
             cand_np = np.asarray(cand)
             stats_used = [None if st is None else st.copy() for st in stats]
             if config.normalize:
@@ -1439,11 +1459,11 @@ def run_openai_es(
                 osum = res.obs_sum.reshape(k_trials, m, obs_dim)
                 osq = res.obs_sumsq.reshape(k_trials, m, obs_dim)
                 ocnt = res.obs_count.reshape(k_trials, m)
-                for k in np.flatnonzero(use.any(axis=1)):
+                for k in np.flatnonzero(use.any(axis=1) & loop.active):
                     u = use[k]
                     stats[k].increment(osum[k][u].sum(0), osq[k][u].sum(0), ocnt[k][u].sum())
             env_steps = res.lengths.reshape(k_trials, m).sum(axis=1)
-            loop.env_steps_total += env_steps
+            loop.env_steps_total += np.where(loop.active, env_steps, 0)
             jax.block_until_ready(loop.state)
             t_host += time.perf_counter() - t0
 

@@ -244,6 +244,17 @@ def test_budget_stops_each_trial_after_crossing_it(toy_run):
             [r["best"] for r in rows], history.column("best")[k, : last + 1]
         )
     assert [r["generation"] for r in again.rows if r["trial"] == 1][-1] == 4
+    # A trial past its budget is no longer updated: its final parameters and normalizer are
+    # those after its last recorded generation, while the other trial runs on.
+    budget = int(steps[:, 3].max())  # one trial crosses it in generation 3, the other later
+    early = oe.run_openai_es(TASK, config, trials=2, seed=5, env_step_budget=budget)
+    lasts = [int(np.argmax(steps[k] >= budget)) for k in range(2)]
+    first = int(np.argmin(lasts))
+    assert lasts[first] == 3 < lasts[1 - first]
+    stopped = oe.run_openai_es(TASK, config.replace(generations=4), trials=2, seed=5)
+    np.testing.assert_array_equal(early.params[first], stopped.params[first])
+    assert early.normalizers[first].count == stopped.normalizers[first].count
+    assert not np.array_equal(early.params[1 - first], stopped.params[1 - first])
 
 
 def test_trial_k_equals_a_single_trial_run_with_seed_plus_k(toy_run):
