@@ -6,6 +6,10 @@
   links or operons), mean +/- std over trials (Figs. 5, 8, 11);
 * :func:`plot_final`: the best fitness of the final generation of every trial, a box plot with
   the trials as jittered points on top (Figs. 6, 9, 12);
+* :func:`plot_fitness_by_env_steps`: best-ever fitness against the environment steps spent,
+  mean +/- std over trials (not in the paper): the fair axis for comparing algorithms whose
+  generations cost different numbers of steps, such as the OpenAI-ES baseline (same budget,
+  more and shorter generations) or Hopper runs whose episodes lengthen;
 * :func:`draw_network`: one genome, nodes placed by role (inputs left, outputs right, hidden
   nodes in between, grouped by operon) and colored by operon; link width grows with
   ``|weight|``, color gives the sign, recurrent (one-step-delayed) links are curved and dashed.
@@ -303,6 +307,92 @@ def plot_curves(
     ax.set_xlabel("generation")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel(ylabel or column)
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small", title="algorithm (trials)", title_fontsize="small")
+    return ax
+
+
+def env_step_curves(
+    runs: RunsLike, points: int = 200, column: str = "best"
+) -> dict[str, dict[str, np.ndarray]]:
+    """Best-ever fitness against cumulative environment steps, mean and std over trials.
+
+    Each trial's curve is the running maximum of ``column`` against the cumulative sum of its
+    ``env_steps`` (a step function: the value after a generation holds until the next one);
+    the trials are sampled on a common grid of ``points`` step counts from 0 to the largest
+    total. ``n`` counts the trials with a value at a grid point (those past their first
+    generation and not yet past their last); the mean and std are given only where all of an
+    algorithm's trials have one, so the curve never jumps because a trial has ended.
+
+    Args:
+        runs: see the module docstring (histories need ``env_steps`` and ``column``).
+        points: grid size.
+        column: the fitness column.
+
+    Returns:
+        ``label -> {"steps", "mean", "std", "n"}`` arrays of shape (points,); the mean and
+        std are NaN where not every trial has a value.
+    """
+    if points < 2:
+        raise ValueError(f"points must be >= 2, got {points}")
+    curves = {}
+    for label, hists in group_runs(runs).items():
+        _, steps = pooled_matrix(hists, "env_steps")
+        _, fit = pooled_matrix(hists, column)
+        per_trial = []
+        for st, f in zip(steps, fit, strict=True):
+            ok = ~np.isnan(st) & ~np.isnan(f)
+            if ok.any():
+                cum = np.cumsum(st[ok])
+                per_trial.append((cum, np.maximum.accumulate(f[ok])))
+        curves[label] = per_trial
+    top = max((c[-1] for pts in curves.values() for c, _ in pts), default=0.0)
+    grid = np.linspace(0.0, float(top), points)
+    out = {}
+    for label, per_trial in curves.items():
+        m = np.full((len(per_trial), points), np.nan)
+        for i, (cum, best) in enumerate(per_trial):
+            # The value after the last generation whose cumulative steps are <= the grid point.
+            idx = np.searchsorted(cum, grid, side="right") - 1
+            m[i] = np.where((idx >= 0) & (grid <= cum[-1]), best[np.maximum(idx, 0)], np.nan)
+        n = np.sum(~np.isnan(m), axis=0)
+        full = n == len(per_trial)  # a mean over fewer trials would jump as trials end
+        filled = np.where(full, m, 0.0)  # columns that are not full are masked out below
+        if per_trial:
+            mean = np.where(full, filled.mean(axis=0), np.nan)
+            var = np.where(full, ((filled - np.nan_to_num(mean)) ** 2).mean(axis=0), np.nan)
+        else:
+            mean = var = np.full(points, np.nan)
+        out[label] = {"steps": grid, "mean": mean, "std": np.sqrt(var), "n": n}
+    return out
+
+
+def plot_fitness_by_env_steps(
+    runs: RunsLike, ax: Axes | None = None, title: str | None = None, band: bool = True
+) -> Axes:
+    """Best-ever fitness against environment steps (:func:`env_step_curves`), mean +/- std.
+
+    Args:
+        runs: see the module docstring.
+        ax: the axes (a new figure if None).
+        title: the axes title.
+        band: draw the +/- one standard deviation band.
+
+    Returns:
+        The axes.
+    """
+    ax = _new_ax(ax)
+    for i, (label, c) in enumerate(env_step_curves(runs).items()):
+        color = color_of(label, i)
+        n_max = int(c["n"].max()) if c["n"].size else 0
+        ax.plot(c["steps"], c["mean"], color=color, lw=1.6, label=f"{label_of(label)} ({n_max})")
+        if band:
+            lo, hi = c["mean"] - c["std"], c["mean"] + c["std"]
+            ax.fill_between(c["steps"], lo, hi, color=color, alpha=0.2, lw=0)
+    ax.set_xlabel("environment steps per trial")
+    ax.set_ylabel("best fitness so far")
     if title:
         ax.set_title(title)
     ax.grid(alpha=0.3)

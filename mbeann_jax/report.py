@@ -9,6 +9,9 @@ pooled as more trials), this writes into ``out_dir``:
   mean +/- std over trials (Figs. 5, 8, 11);
 * ``<task>_final.png``: the final-generation best fitness of every trial, box plot with the
   trials as points (Figs. 6, 9, 12);
+* ``<task>_steps.png``: best fitness so far against the environment steps spent, mean +/- std
+  over trials (not in the paper; the fair axis for the OpenAI-ES baseline, which spends the
+  same budget in more generations); drawn when every history has ``env_steps``;
 * ``report.md``: per task, the runs (with a warning for an incomplete run or pooled runs whose
   settings differ), a summary of the final best fitness per algorithm, the figures, and the
   two-sided Mann-Whitney U tests between every pair of algorithms with Bonferroni correction
@@ -219,6 +222,12 @@ def report(
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         plot.plot_final(groups, ax=ax, title=f"{task}: final best fitness per trial")
         figs["final"] = plot.save_figure(fig, out / f"{slug}_final.png", dpi=dpi)
+
+        if all("env_steps" in r.history for rs in by_task[task].values() for r in rs):
+            fig, ax = plt.subplots(figsize=(6.4, 4.2))
+            title = f"{task}: best fitness by env steps"
+            plot.plot_fitness_by_env_steps(groups, ax=ax, title=title)
+            figs["steps"] = plot.save_figure(fig, out / f"{slug}_steps.png", dpi=dpi)
         figures[task] = figs
 
         final = plot.final_samples(groups)
@@ -249,7 +258,10 @@ def report(
             ("fitness", "best fitness per generation (mean and std over trials)"),
             ("topology", "topology size of the best individual per generation"),
             ("final", "final best fitness of each trial"),
+            ("steps", "best fitness so far against the environment steps spent"),
         ):
+            if key not in figs:
+                continue
             md.append(f"![{task}: {caption}]({figs[key].name})")
             md.append("")
         if table is None:

@@ -228,3 +228,24 @@ def test_engine_history_object_and_nan_rows(tmp_path: Path) -> None:
     assert list(plot.curve_stats(History(rows))) == ["run"]
     with pytest.raises(ValueError, match="run directories or RunData"):
         plot.group_runs([h])
+
+
+def test_env_step_curves_follow_cumulative_steps() -> None:
+    h = {
+        "generation": np.array([0, 1, 2, 0, 1]),
+        "trial": np.array([0, 0, 0, 1, 1]),
+        "best": np.array([1.0, 3.0, 2.0, 5.0, 4.0]),
+        "env_steps": np.array([10, 10, 10, 20, 20]),
+    }
+    c = plot.env_step_curves({"split-mbeann": h}, points=5)["split-mbeann"]
+    # trial 0: 10, 20, 30 steps -> best so far 1, 3, 3; trial 1: 20, 40 steps -> 5, 5.
+    np.testing.assert_array_equal(c["steps"], [0, 10, 20, 30, 40])
+    np.testing.assert_array_equal(c["n"], [0, 1, 2, 2, 1])
+    # The mean and std only where both trials have a value.
+    np.testing.assert_allclose(c["mean"], [np.nan, np.nan, 4.0, 4.0, np.nan])
+    np.testing.assert_allclose(c["std"], [np.nan, np.nan, 1.0, 1.0, np.nan])
+    ax = plot.plot_fitness_by_env_steps({"split-mbeann": h})
+    assert ax.get_xlabel() == "environment steps per trial"
+    plt.close(ax.figure)
+    with pytest.raises(ValueError, match="points must be >= 2"):
+        plot.env_step_curves({"a": h}, points=1)

@@ -23,7 +23,7 @@ def _write_run(root: Path, task: str, algorithm: str, n_trials: int, n_gens: int
     cfg = {"format": "mbeann_jax.run", "config": {"task": task, "algorithm": algorithm}}
     (d / "config.json").write_text(json.dumps({**cfg, "trials": n_trials, "seed": 0}))
     rows: dict[str, list] = {c: [] for c in ("generation", "trial", "seed", "best", "mean")}
-    rows.update({c: [] for c in ("best_hidden", "best_links", "best_operons")})
+    rows.update({c: [] for c in ("best_hidden", "best_links", "best_operons", "env_steps")})
     for t in range(n_trials):
         best = np.cumsum(rng.exponential(1.0 + seed, n_gens))
         for g in range(n_gens):
@@ -33,6 +33,7 @@ def _write_run(root: Path, task: str, algorithm: str, n_trials: int, n_gens: int
             rows["best_hidden"].append(g // 2)
             rows["best_links"].append(33 + g)
             rows["best_operons"].append(1 + g // 4)
+            rows["env_steps"].append(100 * (g + 1))
     write_history(d / "history.csv", rows)
     return d
 
@@ -55,7 +56,7 @@ def test_report_synthetic(tmp_path: Path) -> None:
 
     assert set(rep.figures) == {"Hopper-v5", "Walker2d-v5"}
     for task, figs in rep.figures.items():
-        for kind in ("fitness", "topology", "final"):
+        for kind in ("fitness", "topology", "final", "steps"):
             assert figs[kind] == tmp_path / "out" / f"{task_slug(task)}_{kind}.png"
             assert figs[kind].read_bytes()[:8] == PNG
     md = rep.markdown_path.read_text()
@@ -151,7 +152,7 @@ def test_experiment_resume_and_report(tmp_path: Path, monkeypatch: pytest.Monkey
     fb = load_run(out / "split-mbeann").final_best()
     p = float(scipy.stats.mannwhitneyu(fa, fb, alternative="two-sided").pvalue)
     assert float(rows[0][7]) == pytest.approx(p, rel=1e-3)
-    for kind in ("fitness", "topology", "final"):
+    for kind in ("fitness", "topology", "final", "steps"):
         assert rep.figures["HalfCheetah-v5"][kind].read_bytes()[:8] == PNG
     assert re.search(r"\| MBEANN \| `[^`]*mbeann` \| 2 \| 3 \|", md)
 
