@@ -14,7 +14,6 @@ Example:
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -23,26 +22,9 @@ from typing import Any
 import numpy as np
 
 from mbeann_jax.config import Config
-from mbeann_jax.genome import Genome
+from mbeann_jax.history_io import load_champion  # re-exported: one reader of champion files
 from mbeann_jax.host_network import HostNetwork
 from mbeann_jax.phenotype import compile_population
-
-
-def load_champion(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a champion file; ``"genome"`` becomes a :class:`Genome`.
-
-    Args:
-        path: the JSON file.
-
-    Returns:
-        The champion dict.
-    """
-    with open(path) as f:
-        data = json.load(f)
-    if "genome" not in data:
-        raise ValueError(f"{path} is not a champion file (no 'genome')")
-    data["genome"] = Genome.from_json(data["genome"])
-    return data
 
 
 def load_best_champion(run_dir: str | os.PathLike[str], trial: int | None = None) -> dict[str, Any]:
