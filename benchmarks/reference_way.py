@@ -175,11 +175,11 @@ def evaluate_serial(
 _WORKER_ENV: Any = None
 
 
-def _init_worker(task: str) -> None:
+def _init_worker(task: str, options: dict[str, Any] | None = None) -> None:
     global _WORKER_ENV
     import gymnasium
 
-    _WORKER_ENV = gymnasium.make(task)
+    _WORKER_ENV = gymnasium.make(task, **(options or {}))
 
 
 def _work(args: tuple[Any, int, int, Any, Any]) -> tuple[float, int, float]:
@@ -199,9 +199,12 @@ class ReferencePool:
     Args:
         task: the Gymnasium id.
         processes: number of workers; None for every core of this process.
+        options: keyword arguments of ``gymnasium.make(task, **options)`` in every worker.
     """
 
-    def __init__(self, task: str, processes: int | None = None) -> None:
+    def __init__(
+        self, task: str, processes: int | None = None, options: dict[str, Any] | None = None
+    ) -> None:
         if processes is None:
             processes = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
         if int(processes) < 1:
@@ -209,7 +212,10 @@ class ReferencePool:
         self.task = task
         self.processes = int(processes)
         context = multiprocessing.get_context("spawn")
-        self._pool = context.Pool(self.processes, initializer=_init_worker, initargs=(task,))
+        self.options = dict(options or {})
+        self._pool = context.Pool(
+            self.processes, initializer=_init_worker, initargs=(task, self.options)
+        )
         self.last_cpu_seconds = 0.0
 
     def warm_up(self) -> None:

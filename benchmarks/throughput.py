@@ -455,26 +455,6 @@ def _reference_row(
     }
 
 
-def _init_option_worker(task: str, options: dict[str, Any]) -> None:
-    """Pool initializer: the worker's Gymnasium environment with keyword options."""
-    import gymnasium
-
-    reference_way._WORKER_ENV = gymnasium.make(task, **options)
-
-
-class _OptionPool(reference_way.ReferencePool):
-    """``reference_way.ReferencePool`` whose workers build ``gymnasium.make(task, **options)``."""
-
-    def __init__(self, task: str, processes: int, options: dict[str, Any]) -> None:
-        import multiprocessing
-
-        self.task, self.processes = task, int(processes)
-        context = multiprocessing.get_context("spawn")
-        self._pool = context.Pool(
-            self.processes, initializer=_init_option_worker, initargs=(task, dict(options))
-        )
-
-
 def _measure_reference(
     ctx: _Context, entry: dict[str, Any], n_ref: int, processes: int, steps: int
 ) -> None:
@@ -498,7 +478,7 @@ def _measure_reference(
     _say(ctx.verbose, f"{ctx.task} reference[1p]: {ref['1p']['env_steps_per_s']:.0f} env-steps/s")
     ctx.writer.flush()
     t0 = time.perf_counter()
-    with _OptionPool(ctx.task, processes, options) as pool:
+    with reference_way.ReferencePool(ctx.task, processes, options) as pool:
         pool.warm_up()
         startup = time.perf_counter() - t0
         times = []
