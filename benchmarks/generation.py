@@ -16,6 +16,11 @@ Paper settings by default: HalfCheetah-v5 population 200 (1 and 30 trials), Hopp
 population 500, 1000 steps. Shrink with ``--trials``, ``--population``, ``--steps``,
 ``--generations``. Writes ``benchmarks/results/generation_<device>.json``.
 
+Joint batches: ``--algorithms mbeann,in-mbeann,split-mbeann,split-mbeann-2`` times one
+generation of all the listed algorithms evaluated in one batch (``run_generations_together``,
+as ``experiment`` runs them): the batch is ``algorithms x trials x population``. The default
+is SPLIT-MBEANN alone.
+
 Device sweep: ``--devices 1,2,4`` runs every case once per device count d with
 ``config.devices = d`` on the MJX backend (the batch sharded over d devices,
 ``docs/scaling.md``) and records, per d, the evaluation throughput and the scaling
@@ -47,7 +52,7 @@ import numpy as np
 
 from mbeann_jax import presets
 from mbeann_jax.evaluation import get_evaluator
-from mbeann_jax.evolution import initial_state, run_generation
+from mbeann_jax.evolution import initial_state, run_generations_together
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from machine_info import cpu_model  # noqa: E402
@@ -125,6 +130,9 @@ def bench_case(
 ) -> dict[str, Any]:
     """Time ``generations`` generations of one (task, trials) case.
 
+    ``algorithm`` may list several algorithms (``"mbeann,split-mbeann"``): each has its own
+    ``trials`` runs, and every generation evaluates all of them in one batch.
+
     Args:
         task: task name.
         trials: K.
@@ -145,15 +153,17 @@ def bench_case(
     if devices is not None:
         overrides["devices"] = devices
         overrides["backend"] = "mjx"
-    cfg = presets.paper(task, algorithm, **overrides)
+    algorithms = [a.strip() for a in algorithm.split(",") if a.strip()]
+    cfgs = [presets.paper(task, a, **overrides) for a in algorithms]
+    cfg = cfgs[0]
     ev = get_evaluator(task, cfg)
-    state = initial_state(cfg, trials, 0, ev.observation_size, ev.action_size)
+    states = [initial_state(c, trials, 0, ev.observation_size, ev.action_size) for c in cfgs]
     gens = []
     for _ in range(max(generations, 2)):
         t0 = time.perf_counter()
-        rows, result = run_generation(state, ev)
+        rows, result = run_generations_together(states, ev)
         wall = time.perf_counter() - t0
-        r = rows[0]
+        r = rows[0][0]
         gens.append(
             {
                 "wall": wall,
@@ -169,10 +179,10 @@ def bench_case(
     steady = [g for g in gens[1:] if g["compile"] == 0.0] or gens[1:]
     mean = {k: float(np.mean([g[k] for g in steady])) for k in ("wall", "eval", "host", "transfer")}
     env_steps = float(np.mean([g["env_steps"] for g in steady]))
-    batch = trials * cfg.population
+    batch = trials * sum(c.population for c in cfgs)
     out: dict[str, Any] = {
         "task": task,
-        "algorithm": algorithm,
+        "algorithm": ",".join(algorithms),
         "trials": trials,
         "population": cfg.population,
         "batch": batch,
@@ -213,6 +223,7 @@ def run(
     hopper_trials: tuple[int, ...] | None = None,
     tag: str | None = None,
     devices: tuple[int, ...] | None = None,
+    algorithm: str = "split-mbeann",
 ) -> dict[str, Any]:
     """Benchmark every (task, trials) case, print a table and write the JSON file.
 
@@ -228,6 +239,7 @@ def run(
         tag: appended to the JSON file name (``generation_<device>_<tag>.json``).
         devices: device counts to sweep (MJX backend); each case then also gets
             ``scaling_efficiency`` against its 1-device run (None: no sweep).
+        algorithm: the algorithm, or several (comma-separated) evaluated in one batch.
 
     Returns:
         ``{"machine": ..., "cases": [...]}``.
@@ -248,7 +260,9 @@ def run(
             ks = hopper_trials
         for k in ks:
             if devices is None:
-                cases.append(bench_case(task, k, population, steps, generations, ceiling=ceiling))
+                cases.append(
+                    bench_case(task, k, population, steps, generations, algorithm, ceiling=ceiling)
+                )
                 continue
             sweep = []
             for i, d in enumerate(devices):
@@ -259,6 +273,7 @@ def run(
                         population,
                         steps,
                         generations,
+                        algorithm,
                         ceiling=ceiling and i == 0,
                         devices=d,
                     )
@@ -326,6 +341,11 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--generations", type=int, default=3)
     p.add_argument("--no-ceiling", action="store_true")
+    p.add_argument(
+        "--algorithms",
+        default="split-mbeann",
+        help="algorithm, or several (comma-separated) evaluated in one joint batch",
+    )
     p.add_argument("--tag", default=None, help="suffix of the JSON file name")
     p.add_argument(
         "--devices", default=None, help="comma-separated device counts to sweep (MJX), e.g. 1,2,4"
@@ -343,6 +363,7 @@ def main() -> None:
         else tuple(int(x) for x in a.hopper_trials.split(",")),
         tag=a.tag,
         devices=None if a.devices is None else tuple(int(x) for x in a.devices.split(",")),
+        algorithm=a.algorithms,
     )
 
 

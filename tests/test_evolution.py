@@ -319,3 +319,17 @@ def test_generation_benchmark_runs_at_tiny_size():
     assert 0 <= case["host_share"] <= 1
     assert case["bare_rollout"]["env_steps_per_s"] > 0
     assert "device" in result["machine"]
+    # Two algorithms in one joint batch (as experiment runs them): the batch doubles.
+    joint = bench.run(
+        tasks=("PointReach-v0",),
+        trials=(2,),
+        population=6,
+        steps=30,
+        generations=2,
+        ceiling=False,
+        write=False,
+        algorithm="mbeann,split-mbeann",
+    )
+    (case,) = joint["cases"]
+    assert case["batch"] == 24 and case["algorithm"] == "mbeann,split-mbeann"
+    assert case["generations"][0]["env_steps"] > result["cases"][0]["generations"][0]["env_steps"]
