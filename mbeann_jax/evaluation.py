@@ -212,6 +212,18 @@ def make_evaluator(task: str, config: Config, backend: str | None = None) -> Eva
 _EVALUATOR_CACHE: dict[str, Evaluator] = {}
 
 
+def _key_settings(task: str, config: Config, backend: str | None) -> dict[str, Any]:
+    name = resolve_backend(config.backend if backend is None else backend, task)
+    return {
+        "task": task,
+        "backend": name,
+        "env": config.env_kwargs(),
+        "chunk_steps": config.chunk_steps,
+        "obs_clip": config.obs_clip if config.normalize else None,
+        "devices": config.devices if name == "mjx" else None,
+    }
+
+
 def evaluator_key(task: str, config: Config, backend: str | None = None) -> str:
     """The settings that determine an evaluator (task, backend, env, chunking, clip, devices).
 
@@ -223,19 +235,7 @@ def evaluator_key(task: str, config: Config, backend: str | None = None) -> str:
     Returns:
         A JSON string key.
     """
-    name = resolve_backend(config.backend if backend is None else backend, task)
-    return json.dumps(
-        {
-            "task": task,
-            "backend": name,
-            "env": config.env_kwargs(),
-            "chunk_steps": config.chunk_steps,
-            "obs_clip": config.obs_clip if config.normalize else None,
-            "devices": config.devices if name == "mjx" else None,
-        },
-        sort_keys=True,
-        default=str,
-    )
+    return json.dumps(_key_settings(task, config, backend), sort_keys=True, default=str)
 
 
 def batch_key(task: str, config: Config, backend: str | None = None) -> str:
@@ -252,9 +252,9 @@ def batch_key(task: str, config: Config, backend: str | None = None) -> str:
     Returns:
         A JSON string key.
     """
-    key = json.loads(evaluator_key(task, config, backend))
-    del key["obs_clip"]
-    return json.dumps(key, sort_keys=True)
+    settings = _key_settings(task, config, backend)
+    del settings["obs_clip"]
+    return json.dumps(settings, sort_keys=True, default=str)
 
 
 def input_clips(config: Config, n: int) -> np.ndarray:

@@ -117,15 +117,6 @@ def parse_algorithms(algorithms: str | Sequence[str] | None) -> list[str]:
     return names
 
 
-def _config_difference(saved: dict[str, Any], wanted: dict[str, Any]) -> list[str]:
-    keys = sorted(set(saved) | set(wanted))
-    return [
-        f"{k}: {saved.get(k)!r} in the run, {wanted.get(k)!r} requested"
-        for k in keys
-        if saved.get(k) != wanted.get(k)
-    ]
-
-
 def run_status(run_dir: str | os.PathLike[str], config: Any, trials: int, seed: int) -> str:
     """Whether a run directory is new, partial or complete for this configuration.
 
@@ -142,22 +133,14 @@ def run_status(run_dir: str | os.PathLike[str], config: Any, trials: int, seed: 
     Raises:
         ValueError: if the directory holds a run of another configuration, trials or seed.
     """
-    from mbeann_jax.history_io import load_config, read_history
+    from mbeann_jax.history_io import check_same_run, load_config, read_history
 
     path = Path(run_dir)
     saved = load_config(path)
     if not saved:
         return STATUS_NEW
     wanted = {"config": config.to_json(), "trials": int(trials), "seed": int(seed)}
-    diff = _config_difference(saved.get("config", {}), wanted["config"])
-    for key in ("trials", "seed"):
-        if saved.get(key) != wanted[key]:
-            diff.append(f"{key}: {saved.get(key)!r} in the run, {wanted[key]!r} requested")
-    if diff:
-        raise ValueError(
-            f"{path} holds a different run than requested ({'; '.join(diff)}); use another "
-            "output directory or the same settings"
-        )
+    check_same_run(path, saved, wanted)
     hist_path = path / "history.csv"
     if not hist_path.exists():
         return STATUS_PARTIAL

@@ -288,6 +288,54 @@ def final_values(history: Mapping[str, np.ndarray], column: str = "best") -> np.
     return out
 
 
+def run_difference(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
+    """What differs between a run directory's record and a requested run, setting by setting.
+
+    Both are ``config.json``-style dicts: a ``"config"`` dict of settings plus top-level items
+    (``trials``, ``seed``, ...). The config's settings are compared first (sorted by name),
+    then the top-level items of ``wanted`` in their order.
+
+    Args:
+        saved: what the run directory holds (a non-dict ``"config"`` counts as empty).
+        wanted: what is requested.
+
+    Returns:
+        ``"key: <saved> in the run, <wanted> requested"`` for every difference.
+    """
+    got = saved.get("config", {})
+    got = got if isinstance(got, Mapping) else {}
+    want = wanted.get("config", {})
+    diff = [
+        f"{k}: {got.get(k)!r} in the run, {want.get(k)!r} requested"
+        for k in sorted(set(got) | set(want))
+        if got.get(k) != want.get(k)
+    ]
+    diff += [
+        f"{k}: {saved.get(k)!r} in the run, {v!r} requested"
+        for k, v in wanted.items()
+        if k != "config" and saved.get(k) != v
+    ]
+    return diff
+
+
+def check_same_run(
+    path: str | os.PathLike[str], saved: Mapping[str, Any], wanted: Mapping[str, Any]
+) -> None:
+    """Raise ``ValueError`` naming each difference (:func:`run_difference`) if there is one.
+
+    Args:
+        path: the run directory (for the message).
+        saved: its record.
+        wanted: the requested run.
+    """
+    diff = run_difference(saved, wanted)
+    if diff:
+        raise ValueError(
+            f"{path} holds a different run than requested ({'; '.join(diff)}); use another "
+            "output directory or the same settings"
+        )
+
+
 def load_config(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
     """Parse ``config.json`` of a run directory (empty dict if there is none).
 

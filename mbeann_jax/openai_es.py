@@ -111,6 +111,7 @@ import optax
 
 from mbeann_jax.genome import ROLE_HIDDEN, ROLE_INPUT, ROLE_OUTPUT, Genome
 from mbeann_jax.history_io import HISTORY_COLUMNS as DOCUMENTED_COLUMNS
+from mbeann_jax.history_io import check_same_run, run_difference
 from mbeann_jax.phenotype import Population, capacity_bucket
 
 ALGORITHM = "openai-es"
@@ -1000,33 +1001,6 @@ def _run_identity(
     }
 
 
-def _identity_difference(saved: dict[str, Any], wanted: dict[str, Any]) -> list[str]:
-    """``"key: saved in the run, wanted requested"`` for every difference (settings by name)."""
-    diff = [
-        f"{k}: {saved.get(k)!r} in the run, {v!r} requested"
-        for k, v in wanted.items()
-        if k != "config" and saved.get(k) != v
-    ]
-    got, want = saved.get("config", {}), wanted["config"]
-    if not isinstance(got, dict):
-        got = {}
-    diff += [
-        f"{k}: {got.get(k)!r} in the run, {want.get(k)!r} requested"
-        for k in sorted(set(got) | set(want))
-        if got.get(k) != want.get(k)
-    ]
-    return diff
-
-
-def _check_identity(path: Path, saved: dict[str, Any], wanted: dict[str, Any]) -> None:
-    diff = _identity_difference(saved, wanted)
-    if diff:
-        raise ValueError(
-            f"{path} holds a different run than requested ({'; '.join(diff)}); use another "
-            "output directory or the same settings"
-        )
-
-
 def latest_checkpoint(run_dir: str | Path) -> int | None:
     """The newest complete checkpoint step of an OpenAI-ES run directory.
 
@@ -1143,7 +1117,7 @@ def _restore(path: Path, identity: dict[str, Any]) -> tuple[dict[str, Any], dict
     if meta.get("kind") != CHECKPOINT_KIND:
         raise ckpt.CheckpointError(f"checkpoint {step} in {directory} is not an OpenAI-ES one")
     saved = meta.get("run")
-    diff = _identity_difference(saved if isinstance(saved, dict) else {}, identity)
+    diff = run_difference(saved if isinstance(saved, dict) else {}, identity)
     if diff:
         raise ckpt.CheckpointError(
             f"checkpoint {step} in {directory} belongs to another run ({'; '.join(diff)})"
@@ -1343,7 +1317,7 @@ def run_openai_es(
         path = Path(out)
         saved = load_config(path)
         if saved:
-            _check_identity(path, saved, identity)
+            check_same_run(path, saved, identity)
         restored = _restore(path, identity)  # None: no checkpoint, start from scratch
 
     if evaluator is None:
@@ -1573,7 +1547,7 @@ def run_status(
         return "new"
     identity = _run_identity(config, trials, seed, env_step_budget)
     budget = identity["env_step_budget"]
-    _check_identity(path, saved, identity)
+    check_same_run(path, saved, identity)
     if not (path / "history.csv").exists():
         return "partial"
     h = read_history(path / "history.csv")
