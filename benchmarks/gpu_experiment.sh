@@ -9,6 +9,9 @@
 # stops cleanly with a checkpoint before a generation that would end past SECONDS), then packs
 # runs/NAME into $OUT/NAME.tar.gz and the cache into $OUT/NAME.xla.tar.gz, beside $OUT/NAME.log.
 # Copy both archives into gpu_runs/ here and the next call resumes where this one stopped.
+# The device returns files of at most 16 MiB, so an archive over 15 MiB comes back split into
+# NAME.tar.gz.part00, .part01, ... (restored by concatenation); a cache over 15 MiB is dropped
+# (it only saves compile time). At most 8 files come back in all.
 set -o pipefail
 name=$1
 limit=$2
@@ -16,8 +19,12 @@ shift 2 || { echo "usage: gpu_experiment.sh NAME SECONDS [options]" >&2; exit 2;
 . benchmarks/gpu_setup.sh || exit 1
 export PYTHONUNBUFFERED=1 MBEANN_JAX_CACHE_DIR=/tmp/xla
 mkdir -p runs /tmp/xla
-if [ -f "gpu_runs/$name.tar.gz" ]; then tar -xzf "gpu_runs/$name.tar.gz" -C runs; fi
-if [ -f "gpu_runs/$name.xla.tar.gz" ]; then tar -xzf "gpu_runs/$name.xla.tar.gz" -C /tmp; fi
+restore() {  # restore ARCHIVE DIR: from ARCHIVE or its .partNN pieces, when there
+  if [ -f "$1" ]; then tar -xzf "$1" -C "$2"
+  elif compgen -G "$1.part*" >/dev/null; then cat "$1".part* | tar -xzf - -C "$2"; fi
+}
+restore "gpu_runs/$name.tar.gz" runs
+restore "gpu_runs/$name.xla.tar.gz" /tmp
 log="$OUT/$name.log"
 { date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; } | tee "$log"
 echo "mbeann-jax experiment --out runs/$name --time-limit $limit $*" | tee -a "$log"
@@ -26,7 +33,14 @@ python -m mbeann_jax.cli experiment --out "runs/$name" --time-limit "$limit" --n
   2>&1 | tr '\r' '\n' | tee -a "$log"
 rc=$?
 echo "experiment call: ${SECONDS} s, exit $rc" | tee -a "$log"
+limit_bytes=$((15 * 1024 * 1024))
 tar -czf "$OUT/$name.tar.gz" -C runs "$name"
+if [ "$(stat -c %s "$OUT/$name.tar.gz")" -gt "$limit_bytes" ]; then
+  split -b "$limit_bytes" -d -a 2 "$OUT/$name.tar.gz" "$OUT/$name.tar.gz.part" && rm "$OUT/$name.tar.gz"
+fi
 tar -czf "$OUT/$name.xla.tar.gz" -C /tmp xla
+if [ "$(stat -c %s "$OUT/$name.xla.tar.gz")" -gt "$limit_bytes" ]; then
+  echo "XLA cache archive over 15 MiB: not returned" | tee -a "$log"; rm "$OUT/$name.xla.tar.gz"
+fi
 ls -la "$OUT" | tee -a "$log"
 exit $rc

@@ -99,6 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gymnasium", action="store_true")
     p.add_argument("--no-native", action="store_true", help="skip the native MuJoCo re-check")
     p.add_argument("--no-mjx", action="store_true")
+    p.add_argument(
+        "--mjx-batch",
+        type=int,
+        default=None,
+        help="MJX batch (default the run's trials x population, whose compiled program the "
+        "cache may hold; on a CPU a batch of --episodes is much faster)",
+    )
     p = sub.add_parser("experiment", help="run several algorithms on one task (resumable)")
     p.add_argument("--task", required=True, help="e.g. HalfCheetah-v5, Hopper-v5, PointReach-v0")
     p.add_argument(
@@ -135,6 +142,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dirs", nargs="+", help="run directories or experiment directories")
     p.add_argument("--out", default=None, help="output directory (default <first>/report)")
     p.add_argument("--alpha", type=float, default=0.05, help="significance level")
+    p.add_argument(
+        "--gymnasium-episodes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="replay each algorithm's best-ever champion for N episodes in gymnasium.make "
+        "(reset seeds 0..N-1) and add the returns to the report (default 0: no replay)",
+    )
     return parser
 
 
@@ -176,6 +191,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from mbeann_jax.config import PAPER_TASKS
     from mbeann_jax.evolution import read_run_config
 
+    if args.mjx_batch is not None and args.mjx_batch < 1:
+        raise ValueError(f"--mjx-batch must be >= 1, got {args.mjx_batch}")
     config, trials, _ = read_run_config(args.run_dir)
     champion = replay.load_best_champion(args.run_dir, args.trial)
     steps = args.max_steps or config.episode_steps
@@ -185,8 +202,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     )
     if not args.no_gymnasium:
         if config.task in PAPER_TASKS:
-            r = replay.gymnasium_returns(champion, args.episodes, steps, args.seed)
+            r = replay.gymnasium_returns(
+                champion, args.episodes, steps, args.seed, env_options=config.env_options
+            )
             print(f"gymnasium mean return over {args.episodes} episodes: {np.mean(r):.3f}")
+            print("gymnasium returns: " + " ".join(f"{x:.1f}" for x in r))
         else:
             print(f"gymnasium: {config.task} has no Gymnasium counterpart (skipped)")
     if not args.no_native and config.task in PAPER_TASKS:
@@ -207,6 +227,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             f"native mujoco (exact Gymnasium physics) mean return over {args.episodes} "
             f"episodes: {np.mean(res.returns):.3f}"
         )
+        print("native mujoco returns: " + " ".join(f"{x:.1f}" for x in res.returns))
     if not args.no_mjx:
         # The run's batch and the champion's capacity: the same program as during the run, so
         # the persistent compilation cache can serve it.
@@ -217,11 +238,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.episodes,
             steps,
             args.seed,
-            batch=trials * config.population,
+            batch=args.mjx_batch or trials * config.population,
             capacity=capacity,
         )
         m = float(np.nanmean(r)) if np.any(np.isfinite(r)) else math.nan
         print(f"mjx mean return over {args.episodes} episodes: {m:.3f}")
+        print("mjx returns: " + " ".join(f"{x:.1f}" for x in r))
     return 0
 
 
@@ -260,7 +282,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from mbeann_jax.report import report
 
     out = args.out or str(Path(args.run_dirs[0]) / "report")
-    rep = report(args.run_dirs, out, alpha=args.alpha)
+    rep = report(args.run_dirs, out, alpha=args.alpha, gymnasium_episodes=args.gymnasium_episodes)
     for task, table in rep.tables.items():
         n_sig = 0 if table is None else sum(r.significant for r in table.rows)
         print(f"{task}: {len(rep.final[task])} algorithm(s), {n_sig} significant pair(s)")

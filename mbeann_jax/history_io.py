@@ -181,6 +181,11 @@ class RunData:
     algorithm: str
     history: History
 
+    def setting(self, key: str, default: Any = None) -> Any:
+        """One run setting from ``config.json`` (top level or one level down), or ``default``."""
+        value = _find(self.config, key)
+        return default if value is None else value
+
     @property
     def trials(self) -> np.ndarray:
         """Sorted distinct trial indices present in the history."""

@@ -65,7 +65,11 @@ def _inputs(obs: np.ndarray, champion: dict[str, Any]) -> np.ndarray:
 
 
 def gymnasium_returns(
-    champion: dict[str, Any], episodes: int = 10, max_steps: int = 1000, seed: int = 0
+    champion: dict[str, Any],
+    episodes: int = 10,
+    max_steps: int = 1000,
+    seed: int = 0,
+    env_options: dict[str, Any] | None = None,
 ) -> np.ndarray:
     """Returns of a champion in ``gymnasium.make(task)`` (float64 host network).
 
@@ -74,13 +78,17 @@ def gymnasium_returns(
         episodes: number of episodes; episode i resets with ``seed + i``.
         max_steps: time limit.
         seed: first reset seed.
+        env_options: Gymnasium keyword options of the task (a run's ``env_options``, e.g.
+            ``reset_noise_scale``); default the task's own.
 
     Returns:
         (episodes,) returns.
     """
     import gymnasium
 
-    env = gymnasium.make(champion["task"], max_episode_steps=int(max_steps))
+    env = gymnasium.make(
+        champion["task"], max_episode_steps=int(max_steps), **dict(env_options or {})
+    )
     net = HostNetwork(compile_population([champion["genome"]]))
     out = np.zeros(episodes)
     try:

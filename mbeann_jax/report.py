@@ -18,6 +18,12 @@ pooled as more trials), this writes into ``out_dir``:
   (factor = number of pairs) at ``alpha`` (0.05 in the paper);
 * ``report.json``: the same numbers for programs.
 
+With ``gymnasium_episodes=N`` (> 0), each algorithm's best-ever champion (the fittest over all
+its pooled runs and trials) is also replayed for N episodes in the real ``gymnasium.make(task)``
+(reset seeds 0 to N-1, the run's episode length and Gymnasium options; a task without a
+Gymnasium counterpart is skipped), and ``report.md`` / ``report.json`` get those returns. A
+champion's fitness is one episode, so the replay shows how much of it was luck.
+
 ``<task>`` is the task name in lower case (``halfcheetah-v5``). A directory without a
 ``history.csv`` is searched one level down, so the output folder of
 ``mbeann_jax.experiment.experiment`` (``out/<algorithm>/``) can be passed as a single directory.
@@ -56,6 +62,8 @@ class Report:
         tables: task -> the pairwise comparison (None with a single algorithm).
         final: task -> algorithm -> final best fitness of each trial.
         runs: task -> algorithm -> the run directories pooled.
+        replays: task -> algorithm -> the Gymnasium replay of its best champion (see
+            :func:`replay_best_champion`); empty without ``gymnasium_episodes``.
     """
 
     out_dir: Path
@@ -65,6 +73,69 @@ class Report:
     tables: dict[str, ComparisonTable | None]
     final: dict[str, dict[str, np.ndarray]]
     runs: dict[str, dict[str, list[Path]]]
+    replays: dict[str, dict[str, dict[str, Any]]] = dataclasses.field(default_factory=dict)
+
+
+def replay_best_champion(
+    runs: Sequence[RunData], episodes: int, seed: int = 0
+) -> dict[str, Any] | None:
+    """Replay the fittest best-ever champion of some runs in ``gymnasium.make``.
+
+    Args:
+        runs: the pooled runs of one algorithm on one task.
+        episodes: episodes to play; episode i resets with ``seed + i``.
+        seed: first reset seed.
+
+    Returns:
+        ``{"run", "trial", "generation", "fitness", "gym_mean", "gym_std", "returns"}``, or
+        None when no run has a champion file yet.
+    """
+    from mbeann_jax.replay import gymnasium_returns, load_best_champion
+
+    best: tuple[float, dict[str, Any], RunData] | None = None
+    for run in runs:
+        try:
+            champion = load_best_champion(run.path)
+        except ValueError:  # no champion file in this run
+            continue
+        fitness = -np.inf if champion.get("fitness") is None else float(champion["fitness"])
+        if best is None or fitness > best[0]:
+            best = (fitness, champion, run)
+    if best is None:
+        return None
+    fitness, champion, run = best
+    returns = gymnasium_returns(
+        champion,
+        episodes,
+        max_steps=int(run.setting("episode_steps", 1000)),
+        seed=seed,
+        env_options=run.setting("env_options", {}),
+    )
+    return {
+        "run": str(run.path),
+        "trial": int(champion["trial"]),
+        "generation": int(champion["generation"]),
+        "fitness": fitness,
+        "gym_mean": float(np.mean(returns)),
+        "gym_std": float(np.std(returns)),
+        "returns": returns.tolist(),
+    }
+
+
+def _replay_rows(replays: dict[str, dict[str, Any]], episodes: int) -> list[str]:
+    rows = [
+        f"Best-ever champion of each algorithm replayed in `gymnasium.make` ({episodes} "
+        f"episodes, reset seeds 0-{episodes - 1}):",
+        "",
+        "| algorithm | trial | generation | fitness during evolution | Gymnasium mean | std |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for alg, r in replays.items():
+        rows.append(
+            f"| {plot.label_of(alg)} | {r['trial']} | {r['generation']} | {r['fitness']:.1f} "
+            f"| {r['gym_mean']:.1f} | {r['gym_std']:.1f} |"
+        )
+    return rows + [""]
 
 
 def task_slug(task: str) -> str:
@@ -167,6 +238,7 @@ def report(
     out_dir: str | os.PathLike[str],
     alpha: float = 0.05,
     dpi: int = 110,
+    gymnasium_episodes: int = 0,
 ) -> Report:
     """Write the paper's figures and the Mann-Whitney U tables for a set of runs.
 
@@ -175,15 +247,22 @@ def report(
         out_dir: where to write the PNG files, ``report.md`` and ``report.json``.
         alpha: significance level of the Bonferroni-corrected tests.
         dpi: figure resolution.
+        gymnasium_episodes: replay each algorithm's best champion for this many episodes in
+            Gymnasium (0: no replay).
 
     Returns:
         A :class:`Report` describing the files and the numbers.
 
     Raises:
         FileNotFoundError: if a run directory is missing.
-        ValueError: if a run's history is empty.
+        ValueError: if a run's history is empty, or ``gymnasium_episodes`` is negative.
     """
     import matplotlib.pyplot as plt
+
+    from mbeann_jax.config import PAPER_TASKS
+
+    if int(gymnasium_episodes) != gymnasium_episodes or gymnasium_episodes < 0:
+        raise ValueError(f"gymnasium_episodes must be an integer >= 0, got {gymnasium_episodes!r}")
 
     if isinstance(run_dirs, (str, os.PathLike)):
         run_dirs = [run_dirs]
@@ -202,6 +281,7 @@ def report(
     tables: dict[str, ComparisonTable | None] = {}
     finals: dict[str, dict[str, np.ndarray]] = {}
     runs_used: dict[str, dict[str, list[Path]]] = {}
+    replays: dict[str, dict[str, dict[str, Any]]] = {}
     md = ["# Results", ""]
     js: dict[str, Any] = {"alpha": alpha, "tasks": {}}
     for task in sorted(by_task):
@@ -268,6 +348,13 @@ def report(
             md += ["Only one algorithm: no pairwise test.", ""]
         else:
             md.append(table.to_markdown())
+        if gymnasium_episodes and task in PAPER_TASKS:
+            played = {a: replay_best_champion(by_task[task][a], gymnasium_episodes) for a in groups}
+            replays[task] = {a: r for a, r in played.items() if r is not None}
+            gap = [] if md[-1].endswith("\n") else [""]  # the test table ends a line
+            md += gap + _replay_rows(replays[task], gymnasium_episodes)
+        elif gymnasium_episodes:
+            md += ["", f"{task} has no Gymnasium counterpart: no replay.", ""]
         js["tasks"][task] = {
             "runs": {a: [str(p) for p in ps] for a, ps in runs_used[task].items()},
             "final_best": {a: v.tolist() for a, v in final.items()},
@@ -275,6 +362,7 @@ def report(
             "tests": table.as_dicts() if table is not None else [],
             "n_pairs": table.n_pairs if table is not None else 0,
             "warnings": notes,
+            "gymnasium_replays": replays.get(task, {}),
         }
 
     md_path = out / "report.md"
@@ -289,4 +377,5 @@ def report(
         tables=tables,
         final=finals,
         runs=runs_used,
+        replays=replays,
     )

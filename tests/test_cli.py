@@ -59,6 +59,9 @@ def test_run_resume_evaluate_on_the_toy_task(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "no Gymnasium counterpart" in printed
     assert "mjx mean return over 3 episodes" in printed
+    assert len(printed.split("mjx returns: ")[1].split("\n")[0].split()) == 3
+    assert cli.main(["evaluate", str(out), "--mjx-batch", "0"]) == 2
+    assert "--mjx-batch must be >= 1" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
@@ -143,6 +146,13 @@ def test_halfcheetah_end_to_end_with_gymnasium_replay(tmp_path, capsys):
     gym_value, mjx_value = float(gym[0].split()[-1]), float(mjx[0].split()[-1])
     assert abs(gym_value) < 100 and abs(mjx_value) < 100
     # The native backend's exact re-check runs Gymnasium's physics on the same reset seeds.
-    native = [line for line in printed.splitlines() if line.startswith("native mujoco")]
+    lines = printed.splitlines()
+    native = [line for line in lines if line.startswith("native mujoco (exact")]
     assert len(native) == 1 and float(native[0].split()[-1]) == gym_value
+    returns = {
+        k: [line for line in lines if line.startswith(f"{k} returns: ")]
+        for k in ("gymnasium", "native mujoco", "mjx")
+    }
+    assert all(len(v) == 1 and len(v[0].split(": ")[1].split()) == 2 for v in returns.values())
+    assert returns["gymnasium"][0].split(": ")[1] == returns["native mujoco"][0].split(": ")[1]
     assert int(rows[-1]["compiles"]) == 2  # reset + rollout, nothing recompiled

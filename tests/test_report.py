@@ -155,6 +155,25 @@ def test_experiment_resume_and_report(tmp_path: Path, monkeypatch: pytest.Monkey
     for kind in ("fitness", "topology", "final", "steps"):
         assert rep.figures["HalfCheetah-v5"][kind].read_bytes()[:8] == PNG
     assert re.search(r"\| MBEANN \| `[^`]*mbeann` \| 2 \| 3 \|", md)
+    assert "gymnasium.make" not in md and rep.replays == {}
+
+    # Gymnasium replays: each algorithm's fittest champion, at the run's episode length.
+    from mbeann_jax.replay import gymnasium_returns, load_best_champion
+
+    rep = report([out], out / "report", gymnasium_episodes=2)
+    md = rep.markdown_path.read_text()
+    assert "replayed in `gymnasium.make` (2 episodes, reset seeds 0-1)" in md
+    js = json.loads(rep.json_path.read_text())["tasks"]["HalfCheetah-v5"]["gymnasium_replays"]
+    assert set(js) == {"mbeann", "split-mbeann"}
+    for a in algs:
+        champion = load_best_champion(out / a)
+        expected = gymnasium_returns(champion, episodes=2, max_steps=30, seed=0)
+        np.testing.assert_allclose(js[a]["returns"], expected)
+        assert (js[a]["trial"], js[a]["fitness"]) == (champion["trial"], champion["fitness"])
+        row = f"| {'MBEANN' if a == 'mbeann' else 'SPLIT-MBEANN'} | {champion['trial']} |"
+        assert row in md and f"| {np.mean(expected):.1f} |" in md
+    with pytest.raises(ValueError, match="gymnasium_episodes"):
+        report([out], out / "report", gymnasium_episodes=-1)
 
 
 def test_report_warns_about_incomplete_and_mixed_runs(tmp_path: Path) -> None:
