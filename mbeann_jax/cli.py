@@ -206,7 +206,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 champion, args.episodes, steps, args.seed, env_options=config.env_options
             )
             print(f"gymnasium mean return over {args.episodes} episodes: {np.mean(r):.3f}")
-            print("gymnasium returns: " + " ".join(f"{x:.1f}" for x in r))
+            _print_returns("gymnasium", r)
         else:
             print(f"gymnasium: {config.task} has no Gymnasium counterpart (skipped)")
     if not args.no_native and config.task in PAPER_TASKS:
@@ -227,7 +227,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             f"native mujoco (exact Gymnasium physics) mean return over {args.episodes} "
             f"episodes: {np.mean(res.returns):.3f}"
         )
-        print("native mujoco returns: " + " ".join(f"{x:.1f}" for x in res.returns))
+        _print_returns("native mujoco", res.returns)
     if not args.no_mjx:
         # The run's batch and the champion's capacity: the same program as during the run, so
         # the persistent compilation cache can serve it.
@@ -243,7 +243,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         )
         m = float(np.nanmean(r)) if np.any(np.isfinite(r)) else math.nan
         print(f"mjx mean return over {args.episodes} episodes: {m:.3f}")
-        print("mjx returns: " + " ".join(f"{x:.1f}" for x in r))
+        _print_returns("mjx", r)
     return 0
 
 
@@ -288,6 +288,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
         print(f"{task}: {len(rep.final[task])} algorithm(s), {n_sig} significant pair(s)")
     print(f"report in {rep.markdown_path}")
     return 0
+
+
+def _print_returns(simulator: str, returns: Sequence[float]) -> None:
+    """One line of per-episode returns (``evaluate``), e.g. ``mjx returns: 1.0 2.5``."""
+    print(f"{simulator} returns: " + " ".join(f"{x:.1f}" for x in returns))
 
 
 def _champion_capacity(run_dir: str, champion: dict) -> int | None:
