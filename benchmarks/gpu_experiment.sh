@@ -3,9 +3,10 @@
 #
 #   bash benchmarks/gpu_experiment.sh NAME SECONDS [experiment options...]
 #
-# Run from the repository root on the GPU machine, with `.whl` and `gpu_runs` carried. It
-# restores runs/NAME (and the XLA compilation cache) from gpu_runs/NAME.tar.gz when an earlier
-# call left one, runs `mbeann-jax experiment --out runs/NAME --time-limit SECONDS ...` (which
+# Run from the repository root on the GPU machine, with `.whl` (or, with MBEANN_WHEELS=.whl-lean,
+# the lean set of benchmarks/lean_wheels.sh) and `gpu_runs` carried. It restores runs/NAME (and
+# the XLA compilation cache) from gpu_runs/NAME.tar.gz when an earlier call left one (replacing
+# whatever runs/NAME a warm machine still holds, so the archive is the one state that counts), runs `mbeann-jax experiment --out runs/NAME --time-limit SECONDS ...` (which
 # stops cleanly with a checkpoint before a generation that would end past SECONDS), then packs
 # runs/NAME into $OUT/NAME.tar.gz and the cache into $OUT/NAME.xla.tar.gz, beside $OUT/NAME.log.
 # Copy both archives into gpu_runs/ here and the next call resumes where this one stopped.
@@ -16,17 +17,17 @@ set -o pipefail
 name=$1
 limit=$2
 shift 2 || { echo "usage: gpu_experiment.sh NAME SECONDS [options]" >&2; exit 2; }
-. benchmarks/gpu_setup.sh || exit 1
+. benchmarks/gpu_setup.sh > /tmp/gpu_setup.log 2>&1 || { cat /tmp/gpu_setup.log; exit 1; }
 export PYTHONUNBUFFERED=1 MBEANN_JAX_CACHE_DIR=/tmp/xla
 mkdir -p runs /tmp/xla
-restore() {  # restore ARCHIVE DIR: from ARCHIVE or its .partNN pieces, when there
-  if [ -f "$1" ]; then tar -xzf "$1" -C "$2"
-  elif compgen -G "$1.part*" >/dev/null; then cat "$1".part* | tar -xzf - -C "$2"; fi
+restore() {  # restore ARCHIVE DIR REPLACED: from ARCHIVE or its .partNN pieces, when there
+  if [ -f "$1" ]; then rm -rf "$3" && tar -xzf "$1" -C "$2"
+  elif compgen -G "$1.part*" >/dev/null; then rm -rf "$3" && cat "$1".part* | tar -xzf - -C "$2"; fi
 }
-restore "gpu_runs/$name.tar.gz" runs
-restore "gpu_runs/$name.xla.tar.gz" /tmp
+restore "gpu_runs/$name.tar.gz" runs "runs/$name" || { echo "restore of gpu_runs/$name failed" >&2; exit 1; }
+restore "gpu_runs/$name.xla.tar.gz" /tmp /tmp/xla
 log="$OUT/$name.log"
-{ date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; } | tee "$log"
+{ date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; grep -v '^WARNING\|^Failed to import' /tmp/gpu_setup.log; } 2>&1 | tee "$log"
 echo "mbeann-jax experiment --out runs/$name --time-limit $limit $*" | tee -a "$log"
 SECONDS=0
 python -m mbeann_jax.cli experiment --out "runs/$name" --time-limit "$limit" --no-report "$@" \

@@ -15,7 +15,9 @@ pooled as more trials), this writes into ``out_dir``:
 * ``report.md``: per task, the runs (with a warning for an incomplete run or pooled runs whose
   settings differ), a summary of the final best fitness per algorithm, the figures, and the
   two-sided Mann-Whitney U tests between every pair of algorithms with Bonferroni correction
-  (factor = number of pairs) at ``alpha`` (0.05 in the paper);
+  (factor = number of pairs) at ``alpha`` (0.05 in the paper); then the same summary and tests
+  for the links of each trial's final best individual (the paper states its topology claims
+  from the figures only; the tests say which differences the trials support);
 * ``report.json``: the same numbers for programs.
 
 With ``gymnasium_episodes=N`` (> 0), each algorithm's best-ever champion (the fittest over all
@@ -64,6 +66,9 @@ class Report:
         runs: task -> algorithm -> the run directories pooled.
         replays: task -> algorithm -> the Gymnasium replay of its best champion (see
             :func:`replay_best_champion`); empty without ``gymnasium_episodes``.
+        link_tables: task -> the pairwise comparison of the final best individual's links
+            (None with a single algorithm, or when a history has no ``best_links``).
+        final_links: task -> algorithm -> links of each trial's final best individual.
     """
 
     out_dir: Path
@@ -74,6 +79,8 @@ class Report:
     final: dict[str, dict[str, np.ndarray]]
     runs: dict[str, dict[str, list[Path]]]
     replays: dict[str, dict[str, dict[str, Any]]] = dataclasses.field(default_factory=dict)
+    link_tables: dict[str, ComparisonTable | None] = dataclasses.field(default_factory=dict)
+    final_links: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
 
 
 def replay_best_champion(
@@ -197,6 +204,14 @@ def _summary_rows(final: dict[str, np.ndarray]) -> list[str]:
     return lines
 
 
+def _final_links(groups: Any, runs: dict[str, list[RunData]]) -> dict[str, np.ndarray]:
+    """Links of each trial's final best individual, per algorithm; empty when a history
+    lacks the ``best_links`` column (then no link test is made)."""
+    if not all("best_links" in r.history for rs in runs.values() for r in rs):
+        return {}
+    return plot.final_samples(groups, "best_links")
+
+
 _BOOKKEEPING = {"checkpoint_every", "keep_checkpoints", "save_generation_champions", "chunk_steps"}
 
 
@@ -209,8 +224,9 @@ def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
 
     Returns:
         One sentence per problem: a run that has not reached its configured number of
-        generations, or pooled runs whose settings differ (bookkeeping settings such as the
-        checkpoint interval are ignored).
+        generations, pooled runs whose settings differ (bookkeeping settings such as the
+        checkpoint interval are ignored), or pooled runs that share trial seeds (those trials
+        repeat each other, so pooling them would count one sample twice).
     """
     notes = []
     for r in runs:
@@ -230,7 +246,34 @@ def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
             notes.append(
                 f"{plot.label_of(algorithm)}: the pooled runs differ in {', '.join(differ)}."
             )
+        shared = _shared_seeds(runs)
+        if shared:
+            notes.append(
+                f"{plot.label_of(algorithm)}: the pooled runs share trial seeds "
+                f"{_seed_list(shared)}, so those trials are repeats, not independent samples "
+                "(a run that adds trials to a 10-trial one needs --seed 10)."
+            )
     return notes
+
+
+def _shared_seeds(runs: Sequence[RunData]) -> list[int]:
+    """Trial seeds that occur in more than one of ``runs`` (sorted)."""
+    owner: dict[int, int] = {}
+    shared: set[int] = set()
+    for i, r in enumerate(runs):
+        if "seed" not in r.history:
+            continue
+        for s in np.unique(r.history["seed"]).tolist():
+            if owner.setdefault(int(s), i) != i:
+                shared.add(int(s))
+    return sorted(shared)
+
+
+def _seed_list(seeds: Sequence[int], limit: int = 8) -> str:
+    """``0, 1, 2`` or ``0, 1, ..., 9 (10 seeds)`` for a long list."""
+    if len(seeds) <= limit:
+        return ", ".join(map(str, seeds))
+    return f"{', '.join(map(str, seeds[: limit - 1]))}, ..., {seeds[-1]} ({len(seeds)} seeds)"
 
 
 def report(
@@ -279,6 +322,8 @@ def report(
 
     figures: dict[str, dict[str, Path]] = {}
     tables: dict[str, ComparisonTable | None] = {}
+    link_tables: dict[str, ComparisonTable | None] = {}
+    final_links: dict[str, dict[str, np.ndarray]] = {}
     finals: dict[str, dict[str, np.ndarray]] = {}
     runs_used: dict[str, dict[str, list[Path]]] = {}
     replays: dict[str, dict[str, dict[str, Any]]] = {}
@@ -348,6 +393,17 @@ def report(
             md += ["Only one algorithm: no pairwise test.", ""]
         else:
             md.append(table.to_markdown())
+        links = _final_links(groups, by_task[task])
+        link_table = (
+            pairwise_mann_whitney({plot.label_of(a): v for a, v in links.items()}, alpha=alpha)
+            if len(links) >= 2
+            else None
+        )
+        final_links[task], link_tables[task] = links, link_table
+        if link_table is not None:
+            md += ["Links of the final best individual (one value per trial):", ""]
+            md += _summary_rows(links) + ["", "The same tests on the links:", ""]
+            md.append(link_table.to_markdown())
         if gymnasium_episodes and task in PAPER_TASKS:
             played = {a: replay_best_champion(by_task[task][a], gymnasium_episodes) for a in groups}
             replays[task] = {a: r for a, r in played.items() if r is not None}
@@ -362,6 +418,8 @@ def report(
             "tests": table.as_dicts() if table is not None else [],
             "n_pairs": table.n_pairs if table is not None else 0,
             "warnings": notes,
+            "final_links": {a: v.tolist() for a, v in links.items()},
+            "link_tests": link_table.as_dicts() if link_table is not None else [],
             "gymnasium_replays": replays.get(task, {}),
         }
 
@@ -378,4 +436,6 @@ def report(
         final=finals,
         runs=runs_used,
         replays=replays,
+        link_tables=link_tables,
+        final_links=final_links,
     )

@@ -16,7 +16,9 @@ from mbeann_jax.report import find_run_dirs, report, task_slug
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def _write_run(root: Path, task: str, algorithm: str, n_trials: int, n_gens: int, seed: int):
+def _write_run(
+    root: Path, task: str, algorithm: str, n_trials: int, n_gens: int, seed: int, first_seed=0
+):
     rng = np.random.default_rng(seed)
     d = root / f"{task}-{algorithm}"
     d.mkdir(parents=True)
@@ -27,19 +29,25 @@ def _write_run(root: Path, task: str, algorithm: str, n_trials: int, n_gens: int
     for t in range(n_trials):
         best = np.cumsum(rng.exponential(1.0 + seed, n_gens))
         for g in range(n_gens):
-            for k, v in (("generation", g), ("trial", t), ("seed", t), ("best", best[g])):
+            row = (("generation", g), ("trial", t), ("seed", first_seed + t), ("best", best[g]))
+            for k, v in row:
                 rows[k].append(v)
             rows["mean"].append(best[g] / 2)
             rows["best_hidden"].append(g // 2)
-            rows["best_links"].append(33 + g)
+            rows["best_links"].append(33 + g + (t * (seed + 3)) % 7)
             rows["best_operons"].append(1 + g // 4)
             rows["env_steps"].append(100 * (g + 1))
     write_history(d / "history.csv", rows)
     return d
 
 
-def _table_rows(md: str, section: str) -> list[list[str]]:
+LINKS_HEADING = "Links of the final best individual"
+
+
+def _table_rows(md: str, section: str, links: bool = False) -> list[list[str]]:
+    """Rows of a task's pairwise table: the fitness one, or with ``links`` the links one."""
     body = md.split(f"## {section}")[1].split("\n## ")[0]
+    body = body.split(LINKS_HEADING)[1] if links else body.split(LINKS_HEADING)[0]
     rows = []
     for line in body.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
@@ -83,6 +91,21 @@ def test_report_synthetic(tmp_path: Path) -> None:
     js = json.loads(rep.json_path.read_text())
     assert js["tasks"]["Hopper-v5"]["n_pairs"] == 3
     np.testing.assert_allclose(js["tasks"]["Hopper-v5"]["final_best"]["mbeann"], finals["mbeann"])
+
+    # The topology claims get the same tests on the links of each trial's final best.
+    links = {a: load_run(d).final_best("best_links") for a, d in zip(algs, dirs, strict=True)}
+    assert len({tuple(v) for v in links.values()}) == 3  # the fixture's link counts differ
+    link_rows = _table_rows(md, "Hopper-v5", links=True)
+    assert len(link_rows) == 3
+    for r in link_rows:
+        a, b = inverse[r[0]], inverse[r[1]]
+        p = float(scipy.stats.mannwhitneyu(links[a], links[b], alternative="two-sided").pvalue)
+        assert float(r[7]) == pytest.approx(p, rel=1e-3, abs=1e-4)
+        assert float(r[8]) == pytest.approx(min(1.0, 3 * p), rel=1e-3, abs=1e-4)
+    assert f"| MBEANN | 7 | {np.mean(links['mbeann']):.2f} |" in md.split(LINKS_HEADING)[1]
+    np.testing.assert_allclose(js["tasks"]["Hopper-v5"]["final_links"]["mbeann"], links["mbeann"])
+    assert len(js["tasks"]["Hopper-v5"]["link_tests"]) == 3
+    assert rep.link_tables["Walker2d-v5"] is None  # one algorithm there
 
 
 def test_find_run_dirs(tmp_path: Path) -> None:
@@ -189,6 +212,23 @@ def test_report_warns_about_incomplete_and_mixed_runs(tmp_path: Path) -> None:
     assert f"`{b}` is incomplete (4 of 9 generations)" in md
     assert f"`{a}` is incomplete" not in md
     assert "the pooled runs differ in generations, population." in md
+    assert "MBEANN: the pooled runs share trial seeds 0, 1, 2, so those trials are repeats" in md
     js = json.loads(rep.json_path.read_text())
-    assert len(js["tasks"]["Hopper-v5"]["warnings"]) == 2
+    assert len(js["tasks"]["Hopper-v5"]["warnings"]) == 3
     assert rep.final["Hopper-v5"]["mbeann"].size == 6  # pooled trials
+
+
+def test_report_pools_runs_with_distinct_seeds_silently(tmp_path: Path) -> None:
+    """Trials 0-2 and 3-6 (``--seed 3``) of one setting pool into 7 trials, with no warning;
+    a third run repeating seeds 5-6 is named."""
+    a = _write_run(tmp_path / "a", "Hopper-v5", "split-mbeann", 3, 4, 0)
+    b = _write_run(tmp_path / "b", "Hopper-v5", "split-mbeann", 4, 4, 1, first_seed=3)
+    rep = report([a, b], tmp_path / "out")
+    assert json.loads(rep.json_path.read_text())["tasks"]["Hopper-v5"]["warnings"] == []
+    np.testing.assert_array_equal(
+        rep.final["Hopper-v5"]["split-mbeann"],
+        np.concatenate([load_run(a).final_best(), load_run(b).final_best()]),
+    )
+    c = _write_run(tmp_path / "c", "Hopper-v5", "split-mbeann", 2, 4, 2, first_seed=5)
+    md = report([a, b, c], tmp_path / "out").markdown_path.read_text()
+    assert "SPLIT-MBEANN: the pooled runs share trial seeds 5, 6, so" in md
