@@ -251,7 +251,8 @@ def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
             notes.append(
                 f"{plot.label_of(algorithm)}: the pooled runs share trial seeds "
                 f"{_seed_list(shared)}, so those trials are repeats, not independent samples "
-                "(a run that adds trials to a 10-trial one needs --seed 10)."
+                "(trial k has seed `seed + k`: a run adding trials to an N-trial run of seed S "
+                "needs --seed S+N)."
             )
     return notes
 
