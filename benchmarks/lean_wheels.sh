@@ -3,7 +3,9 @@
 # its small dependencies, gymnasium), about 19 MB instead of 47 MB. The image already holds
 # orbax-checkpoint, tensorstore, flax, optax and their dependencies (device KINDS.md, "Python
 # packages already there"), so those are left out and the image's versions run; gpu_setup.sh
-# logs which versions those are. Use it with:  MBEANN_WHEELS=.whl-lean bash benchmarks/gpu_setup.sh
+# logs which versions those are. pyopengl (3.2 MB) is left out too: with MUJOCO_GL=disable
+# (gpu_setup.sh) nothing imports it, nor brax's flask or tensorboardX (checked on a CPU by making
+# those imports fail). Use it with:  MBEANN_WHEELS=.whl-lean bash benchmarks/gpu_experiment.sh ...
 set -euo pipefail
 src=.whl
 dst=.whl-lean
