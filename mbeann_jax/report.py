@@ -134,13 +134,14 @@ def _replay_rows(replays: dict[str, dict[str, Any]], episodes: int) -> list[str]
         f"Best-ever champion of each algorithm replayed in `gymnasium.make` ({episodes} "
         f"episodes, reset seeds 0-{episodes - 1}):",
         "",
-        "| algorithm | trial | generation | fitness during evolution | Gymnasium mean | std |",
-        "| --- | ---: | ---: | ---: | ---: | ---: |",
+        "| algorithm | run | trial | generation | fitness during evolution | Gymnasium mean "
+        "| std |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for alg, r in replays.items():
+    for alg, r in replays.items():  # the run tells pooled runs' trial numbers apart
         rows.append(
-            f"| {plot.label_of(alg)} | {r['trial']} | {r['generation']} | {r['fitness']:.1f} "
-            f"| {r['gym_mean']:.1f} | {r['gym_std']:.1f} |"
+            f"| {plot.label_of(alg)} | `{r['run']}` | {r['trial']} | {r['generation']} "
+            f"| {r['fitness']:.1f} | {r['gym_mean']:.1f} | {r['gym_std']:.1f} |"
         )
     return rows + [""]
 

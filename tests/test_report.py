@@ -193,7 +193,8 @@ def test_experiment_resume_and_report(tmp_path: Path, monkeypatch: pytest.Monkey
         expected = gymnasium_returns(champion, episodes=2, max_steps=30, seed=0)
         np.testing.assert_allclose(js[a]["returns"], expected)
         assert (js[a]["trial"], js[a]["fitness"]) == (champion["trial"], champion["fitness"])
-        row = f"| {'MBEANN' if a == 'mbeann' else 'SPLIT-MBEANN'} | {champion['trial']} |"
+        label = "MBEANN" if a == "mbeann" else "SPLIT-MBEANN"
+        row = f"| {label} | `{out / a}` | {champion['trial']} |"
         assert row in md and f"| {np.mean(expected):.1f} |" in md
     with pytest.raises(ValueError, match="gymnasium_episodes"):
         report([out], out / "report", gymnasium_episodes=-1)
