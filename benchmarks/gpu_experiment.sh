@@ -6,8 +6,9 @@
 # Run from the repository root on the GPU machine, with `.whl` (or, with MBEANN_WHEELS=.whl-lean,
 # the lean set of benchmarks/lean_wheels.sh) and `gpu_runs` carried. It restores runs/NAME (and
 # the XLA compilation cache) from gpu_runs/NAME.tar.gz when an earlier call left one (replacing
-# whatever runs/NAME a warm machine still holds, so the archive is the one state that counts), runs `mbeann-jax experiment --out runs/NAME --time-limit SECONDS ...` (which
-# stops cleanly with a checkpoint before a generation that would end past SECONDS), then packs
+# whatever runs/NAME a warm machine still holds, so the archive is the one state that counts),
+# runs `mbeann-jax experiment --out runs/NAME --time-limit SECONDS ...` (which stops cleanly
+# with a checkpoint before a generation that would end past SECONDS), then packs
 # runs/NAME into $OUT/NAME.tar.gz and the cache into $OUT/NAME.xla.tar.gz, beside $OUT/NAME.log.
 # Copy both archives into gpu_runs/ here and the next call resumes where this one stopped.
 # The device returns files of at most 16 MiB, so an archive over 15 MiB comes back split into
