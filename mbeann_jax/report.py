@@ -213,7 +213,15 @@ def _final_links(groups: Any, runs: dict[str, list[RunData]]) -> dict[str, np.nd
     return plot.final_samples(groups, "best_links")
 
 
-_BOOKKEEPING = {"checkpoint_every", "keep_checkpoints", "save_generation_champions", "chunk_steps"}
+# Settings that do not change a run's results: how often it checkpoints, and how many native
+# threads it steps on (bit-identical for any count: tests/test_native.py).
+_BOOKKEEPING = {
+    "checkpoint_every",
+    "keep_checkpoints",
+    "save_generation_champions",
+    "chunk_steps",
+    "threads",
+}
 
 
 def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
@@ -226,8 +234,8 @@ def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
     Returns:
         One sentence per problem: a run that has not reached its configured number of
         generations, pooled runs whose settings differ (bookkeeping settings such as the
-        checkpoint interval are ignored), or pooled runs that share trial seeds (those trials
-        repeat each other, so pooling them would count one sample twice).
+        checkpoint interval or the thread count are ignored), or pooled runs that share trial
+        seeds (those trials repeat each other, so pooling them would count one sample twice).
     """
     notes = []
     for r in runs:

@@ -206,7 +206,8 @@ def test_report_warns_about_incomplete_and_mixed_runs(tmp_path: Path) -> None:
     for d, population in ((a, 10), (b, 20)):
         data = json.loads((d / "config.json").read_text())
         data["config"].update(generations=4 if d == a else 9, population=population)
-        data["config"]["checkpoint_every"] = population  # bookkeeping: not a difference
+        # bookkeeping, not differences: the checkpoint interval and the thread count
+        data["config"].update(checkpoint_every=population, threads=population // 10)
         (d / "config.json").write_text(json.dumps(data))
     rep = report([a, b], tmp_path / "out")
     md = rep.markdown_path.read_text()
