@@ -37,6 +37,7 @@ Example:
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
@@ -205,6 +206,14 @@ def _summary_rows(final: dict[str, np.ndarray]) -> list[str]:
     return lines
 
 
+def _pairwise_table(samples: dict[str, np.ndarray], alpha: float) -> ComparisonTable | None:
+    """The Mann-Whitney tests between every pair of ``samples`` (algorithm -> one value per
+    trial), labelled by display name; None with fewer than two algorithms."""
+    if len(samples) < 2:
+        return None
+    return pairwise_mann_whitney({plot.label_of(a): v for a, v in samples.items()}, alpha=alpha)
+
+
 def _final_links(groups: Any, runs: dict[str, list[RunData]]) -> dict[str, np.ndarray]:
     """Links of each trial's final best individual, per algorithm; empty when a history
     lacks the ``best_links`` column (then no link test is made)."""
@@ -268,15 +277,10 @@ def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
 
 def _shared_seeds(runs: Sequence[RunData]) -> list[int]:
     """Trial seeds that occur in more than one of ``runs`` (sorted)."""
-    owner: dict[int, int] = {}
-    shared: set[int] = set()
-    for i, r in enumerate(runs):
-        if "seed" not in r.history:
-            continue
-        for s in np.unique(r.history["seed"]).tolist():
-            if owner.setdefault(int(s), i) != i:
-                shared.add(int(s))
-    return sorted(shared)
+    runs_with = collections.Counter(
+        int(s) for r in runs if "seed" in r.history for s in np.unique(r.history["seed"])
+    )
+    return sorted(s for s, n in runs_with.items() if n > 1)
 
 
 def _seed_list(seeds: Sequence[int], limit: int = 8) -> str:
@@ -367,9 +371,7 @@ def report(
 
         final = plot.final_samples(groups)
         finals[task] = final
-        labelled = {plot.label_of(a): v for a, v in final.items()}
-        table = pairwise_mann_whitney(labelled, alpha=alpha) if len(final) >= 2 else None
-        tables[task] = table
+        table = tables[task] = _pairwise_table(final, alpha)
         runs_used[task] = {a: [r.path for r in rs] for a, rs in by_task[task].items()}
 
         md += [f"## {task}", ""]
@@ -404,11 +406,7 @@ def report(
         else:
             md.append(table.to_markdown())
         links = _final_links(groups, by_task[task])
-        link_table = (
-            pairwise_mann_whitney({plot.label_of(a): v for a, v in links.items()}, alpha=alpha)
-            if len(links) >= 2
-            else None
-        )
+        link_table = _pairwise_table(links, alpha)
         final_links[task], link_tables[task] = links, link_table
         if link_table is not None:
             md += ["Links of the final best individual (one value per trial):", ""]
