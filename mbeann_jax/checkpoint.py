@@ -21,6 +21,7 @@ shape) in ``meta["empty"]``.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -44,6 +45,21 @@ class CheckpointError(ValueError):
 
 
 # ---------------------------------------------------------------------- genome packing
+
+
+def check_time_limit(time_limit: Any) -> None:
+    """Reject a ``time_limit`` (seconds a call may run before it stops with a checkpoint)
+    that is not None or a finite number > 0; shared by the MBEANN and OpenAI-ES loops.
+
+    Raises:
+        ValueError: naming the bad value.
+    """
+    if time_limit is None:
+        return
+    if isinstance(time_limit, bool) or not isinstance(time_limit, int | float):
+        raise ValueError(f"time_limit must be a number of seconds or None, got {time_limit!r}")
+    if not (math.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit must be > 0 seconds, got {time_limit!r}")
 
 
 def pack_genomes(genomes: Sequence[Genome]) -> dict[str, np.ndarray]:

@@ -774,15 +774,6 @@ def _check_run_args(config: Config, trials: Any, seed: Any, out: Any, resume: bo
         raise ValueError("resume=True needs the run directory `out`")
 
 
-def _check_time_limit(time_limit: Any) -> None:
-    if time_limit is None:
-        return
-    if isinstance(time_limit, bool) or not isinstance(time_limit, int | float):
-        raise ValueError(f"time_limit must be a number of seconds or None, got {time_limit!r}")
-    if not (math.isfinite(time_limit) and time_limit > 0):
-        raise ValueError(f"time_limit must be > 0 seconds, got {time_limit!r}")
-
-
 class _ActiveRun:
     """One run being advanced: its state, its run directory and its checkpoint schedule."""
 
@@ -983,7 +974,7 @@ def run(
         >>> h = run(presets.paper("PointReach-v0", "split-mbeann"), trials=2)  # doctest: +SKIP
     """
     _check_run_args(config, trials, seed, out, resume)
-    _check_time_limit(time_limit)
+    ckpt.check_time_limit(time_limit)
     if evaluator is None:
         evaluator = get_evaluator(config.task, config)
     active = _ActiveRun(config, trials, seed, out, resume, evaluator)
@@ -1048,7 +1039,7 @@ def run_together(
 
     if not requests:
         raise ValueError("run_together needs at least one RunRequest")
-    _check_time_limit(time_limit)
+    ckpt.check_time_limit(time_limit)
     for r in requests:
         if not isinstance(r, RunRequest):
             raise ValueError(f"run_together takes RunRequest objects, got {type(r).__name__}")

@@ -30,6 +30,9 @@ The name ``"openai-es"`` adds the fixed-topology OpenAI-ES baseline
 the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its mean). A partial
 OpenAI-ES run resumes from its latest checkpoint (or starts again if it has none yet); while
 any MBEANN run of the experiment is unfinished, the baseline waits (action ``"waiting"``).
+Under a ``time_limit`` (a job of several calls of limited length) it has calls of its own: it
+starts in the first call that finds the MBEANN runs complete, and stops before the limit with
+a checkpoint like them.
 
 Example:
     >>> res = experiment("HalfCheetah-v5", ["mbeann", "split-mbeann"], trials=30,
@@ -68,7 +71,7 @@ class ExperimentResult:
         actions: algorithm -> what this call did: ``"ran"``, ``"resumed"``, ``"skipped"``
             (complete), ``"rerun"`` (a partial OpenAI-ES run without a checkpoint),
             ``"waiting"`` (OpenAI-ES, until the MBEANN runs are complete) or ``"deferred"``
-            (not started: the time limit was spent).
+            (not started: with a time limit, the MBEANN runs took this call).
         status: algorithm -> ``"complete"`` or ``"partial"`` after this call.
     """
 
@@ -178,10 +181,13 @@ def experiment(
             evaluator in one device batch (:func:`mbeann_jax.evolution.run_together`; the
             results are the same as one after the other, the device batches are larger);
             False runs them one after the other.
-        time_limit: seconds this call may spend on the MBEANN runs: it stops cleanly with a
-            checkpoint before a generation that would end past it (see
-            :func:`mbeann_jax.evolution.run`); the next call resumes. With
-            ``batch_algorithms=False`` each algorithm gets what the earlier ones left.
+        time_limit: seconds this call may run: it stops cleanly with a checkpoint before a
+            generation that would end past it (see :func:`mbeann_jax.evolution.run`); the
+            next call resumes. With ``batch_algorithms=False`` each algorithm gets what the
+            earlier ones left. A call either advances the MBEANN runs or OpenAI-ES: when it
+            advanced an MBEANN run, OpenAI-ES is ``"deferred"`` to the next call, which gives
+            it the whole limit (its first generation compiles, and nothing tells in advance
+            how long that takes).
         **overrides: ``Config`` settings applied to every algorithm (``population``,
             ``generations``, ``episode_steps``, ``backend``, ...); None values are ignored.
 
@@ -276,6 +282,10 @@ def experiment(
         if not mbeann_complete:
             # Its env-step budget is SPLIT-MBEANN's whole run: wait until that run is done.
             actions[ES_NAME] = "waiting"
+        elif time_limit is not None and requests:
+            # This call spent its time on the MBEANN runs; ES's first generation (with its
+            # compilation) has no estimate to fit into what is left, so the next call starts it.
+            actions[ES_NAME] = "deferred"
         else:
             resume_es = statuses[ES_NAME] == STATUS_PARTIAL
             from_checkpoint = resume_es and openai_es.latest_checkpoint(root / ES_NAME) is not None
@@ -288,7 +298,9 @@ def experiment(
                 env_step_budget=es_budget(),
                 verbose=bool(progress),
                 resume=resume_es,
+                checkpoint_every=overrides.get("checkpoint_every"),
                 stop_after=stop_after,
+                time_limit=time_limit,
             )
             update(ES_NAME, "resumed" if from_checkpoint else ("rerun" if resume_es else "ran"))
     return ExperimentResult(

@@ -99,6 +99,7 @@ import functools
 import json
 import math
 import platform
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -109,6 +110,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mbeann_jax import checkpoint as ckpt
 from mbeann_jax.genome import ROLE_HIDDEN, ROLE_INPUT, ROLE_OUTPUT, Genome
 from mbeann_jax.history_io import HISTORY_COLUMNS as DOCUMENTED_COLUMNS
 from mbeann_jax.history_io import check_same_run, run_difference
@@ -1010,8 +1012,6 @@ def latest_checkpoint(run_dir: str | Path) -> int | None:
     Returns:
       The step (the number of generations it holds), or None without a complete checkpoint.
     """
-    from mbeann_jax import checkpoint as ckpt
-
     directory = Path(run_dir) / "checkpoints"
     try:
         return ckpt.latest_step(directory)
@@ -1046,7 +1046,6 @@ def _stat_arrays(stats: list[Any]) -> dict[str, np.ndarray]:
 
 
 def _stats_from(a: dict[str, Any], k_trials: int, obs_dim: int) -> list[Any]:
-    from mbeann_jax import checkpoint as ckpt
     from mbeann_jax.normalizer import RunningStat
 
     s, sq, c = (np.asarray(a[n], np.float64) for n in ("sum", "sumsq", "count"))
@@ -1069,8 +1068,6 @@ def _loop_to_checkpoint(
     loop: _Loop, identity: dict[str, Any]
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Split the loop state into orbax items (arrays, JSON metadata)."""
-    from mbeann_jax import checkpoint as ckpt
-
     leaves, treedef = jax.tree_util.tree_flatten(loop.state)
     arrays: dict[str, Any] = {
         "es": {f"leaf{i:03d}": np.asarray(x) for i, x in enumerate(leaves)},
@@ -1102,8 +1099,6 @@ def _restore(path: Path, identity: dict[str, Any]) -> tuple[dict[str, Any], dict
       CheckpointError: a damaged checkpoint, a checkpoint directory with no complete step, or
         a checkpoint of another run.
     """
-    from mbeann_jax import checkpoint as ckpt
-
     directory = path / "checkpoints"
     step = latest_checkpoint(path)
     if step is None:
@@ -1133,8 +1128,6 @@ def _loop_from_checkpoint(
     arrays: dict[str, Any], meta: dict[str, Any], template: _Loop, normalize: bool
 ) -> _Loop:
     """Rebuild the loop state; ``template`` (a fresh start) gives the shapes and structure."""
-    from mbeann_jax import checkpoint as ckpt
-
     k_trials, d = template.best_params.shape
     obs_dim = None if template.stats[0] is None else template.stats[0].sum.shape[0]
     try:
@@ -1222,6 +1215,7 @@ def run_openai_es(
     resume: bool = False,
     checkpoint_every: int | None = None,
     stop_after: int | None = None,
+    time_limit: float | None = None,
 ) -> ESHistory:
     """Run K independent OpenAI-ES trials batched on the device; optionally write a run dir.
 
@@ -1271,14 +1265,18 @@ def run_openai_es(
         last); None is :data:`DEFAULT_CHECKPOINT_EVERY`.
       stop_after: stop after this many generations in this call, without a final checkpoint
         or final-centre files (an interruption, for tests); None runs to the end.
+      time_limit: seconds this call may take: it stops before a generation that would end
+        past it (judged by the previous generation's duration; the first always runs) with a
+        checkpoint when ``out`` is given, so a job under a wall-clock limit ends cleanly and
+        ``resume=True`` continues it, as :func:`mbeann_jax.evolution.run` does.
 
     Returns:
       The :class:`ESHistory` (all rows, those before a resume included).
 
     Raises:
       ValueError: on a task mismatch, trials < 1, a budget < 1, bad ``checkpoint_every`` /
-        ``stop_after``, ``resume`` without ``out``, or, when resuming, a ``config.json`` of
-        another run (the message names every differing setting).
+        ``stop_after`` / ``time_limit``, ``resume`` without ``out``, or, when resuming, a
+        ``config.json`` of another run (the message names every differing setting).
       mbeann_jax.checkpoint.CheckpointError: when resuming from a damaged checkpoint, a
         checkpoint directory without a complete step, or a checkpoint of another run.
 
@@ -1305,6 +1303,7 @@ def run_openai_es(
         raise ValueError(f"env_step_budget must be >= 1, got {env_step_budget!r}")
     _check_count("checkpoint_every", checkpoint_every, 0)
     _check_count("stop_after", stop_after, 1)
+    ckpt.check_time_limit(time_limit)
     if resume and out is None:
         raise ValueError("resume=True needs the run directory `out`")
     every = DEFAULT_CHECKPOINT_EVERY if checkpoint_every is None else int(checkpoint_every)
@@ -1393,9 +1392,35 @@ def run_openai_es(
         "mean_operons": float(topology.n_operons),
     }
     ran = 0
+    checkpointed = loop.generation  # the generation the newest checkpoint resumes at
+
+    def save_checkpoint() -> None:
+        nonlocal checkpointed
+        arrays, ck_meta = _loop_to_checkpoint(loop, identity)
+        ckpt.save_checkpoint(checkpoints, loop.generation, arrays, ck_meta, KEEP_CHECKPOINTS)
+        checkpointed = loop.generation
+
+    started = time.perf_counter()
+    last_duration = 0.0
     try:
         while not done():
             if stop_after is not None and ran >= stop_after:
+                break
+            gen_started = time.perf_counter()
+            if (
+                time_limit is not None
+                and ran > 0
+                and gen_started - started + last_duration > time_limit
+            ):
+                if checkpoints is not None and checkpointed != loop.generation:
+                    save_checkpoint()
+                print(
+                    f"time limit: stopping OpenAI-ES after {ran} generation(s) in "
+                    f"{gen_started - started:.0f} s (the next would end past {time_limit:.0f} s); "
+                    "resume to continue",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 break
             generation, stats = loop.generation, loop.stats
             t0 = time.perf_counter()
@@ -1486,12 +1511,8 @@ def run_openai_es(
             loop.generation += 1
             ran += 1
             if checkpoints is not None and (done() or (every > 0 and loop.generation % every == 0)):
-                from mbeann_jax import checkpoint as ckpt
-
-                arrays, ck_meta = _loop_to_checkpoint(loop, identity)
-                ckpt.save_checkpoint(
-                    checkpoints, loop.generation, arrays, ck_meta, KEEP_CHECKPOINTS
-                )
+                save_checkpoint()
+            last_duration = time.perf_counter() - gen_started
         final_params = np.asarray(loop.state.params)
         if writer is not None and done():
             for k in range(k_trials):

@@ -342,6 +342,22 @@ def test_interrupted_then_resumed_equals_uninterrupted(toy_run, tmp_path, capsys
     assert _json(out / "champions" / final) == _json(full_dir / "champions" / final)
 
 
+def test_time_limit_stops_with_a_checkpoint_and_resumes_exactly(toy_run, tmp_path, capsys):
+    config, full_dir, full = toy_run
+    out = tmp_path / "limited"
+    # A limit shorter than any generation: the first runs, then the run checkpoints and stops.
+    part = oe.run_openai_es(TASK, config, trials=2, seed=5, out=out, time_limit=1e-9)
+    assert len(part.rows) == 2
+    assert "time limit: stopping OpenAI-ES after 1 generation(s)" in capsys.readouterr().err
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["1"]
+    assert oe.run_status(out, config, trials=2, seed=5) == "partial"
+    resumed = oe.run_openai_es(TASK, config, trials=2, seed=5, out=out, resume=True)
+    assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
+    np.testing.assert_array_equal(resumed.params, full.params)
+    with pytest.raises(ValueError, match="time_limit must be > 0"):
+        oe.run_openai_es(TASK, config, time_limit=0)
+
+
 def test_budget_run_resumes_its_env_step_counters(toy_run, tmp_path):
     config, _, full = toy_run
     steps = full.column("env_steps_total")

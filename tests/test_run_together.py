@@ -134,6 +134,34 @@ def test_experiment_es_baseline_waits_for_the_mbeann_runs(tmp_path):
     assert second.complete
 
 
+def test_experiment_time_limit_gives_the_es_baseline_calls_of_its_own(tmp_path, capsys):
+    from mbeann_jax.experiment import experiment
+
+    settings = dict(population=6, generations=2, episode_steps=20, chunk_steps=10)
+    algs = ["split-mbeann", "openai-es"]
+
+    def call(**limit):
+        return experiment("PointReach-v0", algs, trials=1, out=tmp_path, **settings, **limit)
+
+    # A limit shorter than any generation: each call runs one generation, then checkpoints.
+    first = call(time_limit=1e-9)
+    assert first.actions == {"split-mbeann": "ran", "openai-es": "waiting"}
+    second = call(time_limit=1e-9)
+    # SPLIT-MBEANN finished in this call, which is therefore not ES's to start.
+    assert second.actions == {"split-mbeann": "resumed", "openai-es": "deferred"}
+    assert second.status == {"split-mbeann": "complete", "openai-es": "new"}
+    capsys.readouterr()
+    third = call(time_limit=1e-9)
+    # ES needs two generations for SPLIT-MBEANN's 240 env steps; the limit stops it after one.
+    assert third.actions == {"split-mbeann": "skipped", "openai-es": "ran"}
+    assert third.status["openai-es"] == "partial"
+    assert "time limit: stopping OpenAI-ES after 1 generation(s)" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "openai-es" / "checkpoints").iterdir()) == ["1"]
+    fourth = call()
+    assert fourth.actions == {"split-mbeann": "skipped", "openai-es": "resumed"}
+    assert fourth.complete
+
+
 def test_time_limit_stops_cleanly_with_a_checkpoint(together, tmp_path, capsys):
     full_dir, full, _ = together
     # Any limit shorter than a generation: one generation runs, then every run checkpoints.
