@@ -44,9 +44,6 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, damaged, or belongs to another configuration."""
 
 
-# ---------------------------------------------------------------------- genome packing
-
-
 def check_time_limit(time_limit: Any) -> None:
     """Reject a ``time_limit`` (seconds a call may run before it stops with a checkpoint)
     that is not None or a finite number > 0; shared by the MBEANN and OpenAI-ES loops.
@@ -60,6 +57,9 @@ def check_time_limit(time_limit: Any) -> None:
         raise ValueError(f"time_limit must be a number of seconds or None, got {time_limit!r}")
     if not (math.isfinite(time_limit) and time_limit > 0):
         raise ValueError(f"time_limit must be > 0 seconds, got {time_limit!r}")
+
+
+# ---------------------------------------------------------------------- genome packing
 
 
 def pack_genomes(genomes: Sequence[Genome]) -> dict[str, np.ndarray]:
