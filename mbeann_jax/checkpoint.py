@@ -23,6 +23,8 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -57,6 +59,43 @@ def check_time_limit(time_limit: Any) -> None:
         raise ValueError(f"time_limit must be a number of seconds or None, got {time_limit!r}")
     if not (math.isfinite(time_limit) and time_limit > 0):
         raise ValueError(f"time_limit must be > 0 seconds, got {time_limit!r}")
+
+
+class CallClock:
+    """The wall clock of one call of a generation loop under a ``time_limit``.
+
+    The next generation is judged to take as long as the previous one; the first always runs.
+    Shared by :func:`mbeann_jax.evolution.run` and :func:`mbeann_jax.openai_es.run_openai_es`.
+    """
+
+    def __init__(self, time_limit: float | None) -> None:
+        check_time_limit(time_limit)
+        self.time_limit = time_limit
+        self.started = time.perf_counter()
+        self.last_duration = 0.0
+        self.generations = 0
+
+    def generation_done(self, generation_started: float) -> None:
+        """Record a generation that began at ``generation_started`` (``time.perf_counter``)."""
+        self.last_duration = time.perf_counter() - generation_started
+        self.generations += 1
+
+    def out_of_time(self, what: str = "") -> bool:
+        """Whether the next generation would end past the limit; if so, say so on stderr
+        (``what``, e.g. ``"OpenAI-ES "``, names the loop)."""
+        if self.time_limit is None or self.generations == 0:
+            return False
+        elapsed = time.perf_counter() - self.started
+        if elapsed + self.last_duration <= self.time_limit:
+            return False
+        print(
+            f"time limit: stopping {what}after {self.generations} generation(s) in "
+            f"{elapsed:.0f} s (the next would end past {self.time_limit:.0f} s); "
+            "resume to continue",
+            file=sys.stderr,
+            flush=True,
+        )
+        return True
 
 
 # ---------------------------------------------------------------------- genome packing

@@ -891,26 +891,16 @@ def _advance(
         desc=desc,
         unit="gen",
     )
-    done_here = 0
-    started = time.perf_counter()
-    last_duration = 0.0
+    clock = ckpt.CallClock(time_limit)
     try:
         while not all(r.done for r in runs):
-            if stop_after is not None and done_here >= stop_after:
+            if stop_after is not None and clock.generations >= stop_after:
                 return
-            t0 = time.perf_counter()
-            late = time_limit is not None and t0 - started + last_duration > time_limit
-            if late and done_here > 0:
+            if clock.out_of_time():
                 for r in runs:
                     r.checkpoint()
-                print(
-                    f"time limit: stopping after {done_here} generation(s) in "
-                    f"{t0 - started:.0f} s (the next would end past {time_limit:.0f} s); "
-                    "resume to continue",
-                    file=sys.stderr,
-                    flush=True,
-                )
                 return
+            t0 = time.perf_counter()
             best = -math.inf
             for group in groups.values():
                 active = [r for r in group if not r.done]
@@ -922,9 +912,8 @@ def _advance(
                     r.record(rr, pp)
                     finite = [x["best_ever"] for x in rr if math.isfinite(x["best_ever"])]
                     best = max([best, *finite])
-            done_here += 1
-            last_duration = time.perf_counter() - t0
-            bar.set_postfix(best=f"{best:.2f}", s_per_gen=f"{time.perf_counter() - t0:.2f}")
+            clock.generation_done(t0)
+            bar.set_postfix(best=f"{best:.2f}", s_per_gen=f"{clock.last_duration:.2f}")
             bar.update(1)
     finally:
         bar.close()

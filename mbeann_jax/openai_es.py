@@ -99,7 +99,6 @@ import functools
 import json
 import math
 import platform
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -1391,37 +1390,25 @@ def run_openai_es(
         "mean_links": float(topology.n_links),
         "mean_operons": float(topology.n_operons),
     }
-    ran = 0
-    checkpointed = loop.generation  # the generation the newest checkpoint resumes at
 
     def save_checkpoint() -> None:
-        nonlocal checkpointed
         arrays, ck_meta = _loop_to_checkpoint(loop, identity)
         ckpt.save_checkpoint(checkpoints, loop.generation, arrays, ck_meta, KEEP_CHECKPOINTS)
-        checkpointed = loop.generation
 
-    started = time.perf_counter()
-    last_duration = 0.0
+    def on_schedule() -> bool:  # the generations after which the loop checkpoints anyway
+        return every > 0 and loop.generation % every == 0
+
+    clock = ckpt.CallClock(time_limit)
     try:
         while not done():
-            if stop_after is not None and ran >= stop_after:
+            if stop_after is not None and clock.generations >= stop_after:
+                break
+            if clock.out_of_time("OpenAI-ES "):
+                if checkpoints is not None and not on_schedule():
+                    save_checkpoint()
                 break
             gen_started = time.perf_counter()
-            if (
-                time_limit is not None
-                and ran > 0
-                and gen_started - started + last_duration > time_limit
-            ):
-                if checkpoints is not None and checkpointed != loop.generation:
-                    save_checkpoint()
-                print(
-                    f"time limit: stopping OpenAI-ES after {ran} generation(s) in "
-                    f"{gen_started - started:.0f} s (the next would end past {time_limit:.0f} s); "
-                    "resume to continue",
-                    file=sys.stderr,
-                    flush=True,
-                )
-                break
+            setup_here = setup_compile if clock.generations == 0 else 0.0  # counted once
             generation, stats = loop.generation, loop.stats
             t0 = time.perf_counter()
             loop.keys, noise, cand, pop = fns.ask(loop.state, loop.keys)
@@ -1483,7 +1470,7 @@ def run_openai_es(
                     env_steps=int(env_steps[k]),
                     time_eval=res.eval_seconds,
                     time_host=t_host,
-                    time_compile=res.compile_seconds + (setup_compile if ran == 0 else 0),
+                    time_compile=res.compile_seconds + setup_here,
                     time_transfer=res.transfer_seconds,
                     n_diverged=int(np.sum(~np.isfinite(fitness[k]))),
                     best_ever=float(best_fit[k]) if np.isfinite(best_fit[k]) else float("nan"),
@@ -1509,10 +1496,9 @@ def run_openai_es(
             if budget is not None:
                 loop.active &= loop.env_steps_total < budget
             loop.generation += 1
-            ran += 1
-            if checkpoints is not None and (done() or (every > 0 and loop.generation % every == 0)):
+            if checkpoints is not None and (done() or on_schedule()):
                 save_checkpoint()
-            last_duration = time.perf_counter() - gen_started
+            clock.generation_done(gen_started)
         final_params = np.asarray(loop.state.params)
         if writer is not None and done():
             for k in range(k_trials):
