@@ -10,7 +10,8 @@
 # runs `mbeann-jax experiment --out runs/NAME --time-limit SECONDS ...` (which stops cleanly
 # with a checkpoint before a generation that would end past SECONDS), then packs
 # runs/NAME into $OUT/NAME.tar.gz and the cache into $OUT/NAME.xla.tar.gz, beside $OUT/NAME.log.
-# Copy both archives into gpu_runs/ here and the next call resumes where this one stopped.
+# `bash benchmarks/gpu_collect.sh NAME FILES_AT` here copies them into gpu_runs/ (committed: see
+# gpu_runs/README.md) and the next call resumes where this one stopped.
 # The device returns files of at most 16 MiB, so an archive over 15 MiB comes back split into
 # NAME.tar.gz.part00, .part01, ... (restored by concatenation); a cache over 15 MiB is dropped
 # (it only saves compile time). At most 8 files come back in all.

@@ -1,0 +1,122 @@
+"""``benchmarks/gpu_collect.sh``: bringing a device call's run archive back into ``gpu_runs/``.
+
+The next device call restores a whole ``NAME.tar.gz`` in preference to ``.partNN`` pieces, so a
+stale archive of the other form left in ``gpu_runs/`` would silently roll the run back. These
+tests check that each form replaces the other, that the log accumulates, and that a call which
+returned no archive (or a corrupt one) fails loudly instead of leaving the old state in place.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import tarfile
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "gpu_collect.sh"
+NAME = "run-x"
+
+
+def _archive(path: Path, generation: int) -> bytes:
+    """A small ``NAME.tar.gz`` holding ``NAME/generation.txt``; returns its bytes."""
+    src = path.parent / f"src-{generation}" / NAME
+    src.mkdir(parents=True)
+    (src / "generation.txt").write_text(str(generation) * 5000)
+    with tarfile.open(path, "w:gz") as tar:
+        tar.add(src, arcname=NAME)
+    return path.read_bytes()
+
+
+def _call(workdir: Path, files_at: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", str(SCRIPT), NAME, str(files_at)],
+        cwd=workdir,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+
+
+def _restored_generation(gpu_runs: Path) -> str:
+    """What gpu_experiment.sh would restore: the whole archive if any, else the pieces."""
+    whole = gpu_runs / f"{NAME}.tar.gz"
+    data = (
+        whole.read_bytes()
+        if whole.exists()
+        else b"".join(p.read_bytes() for p in sorted(gpu_runs.glob(f"{NAME}.tar.gz.part*")))
+    )
+    staged = gpu_runs.parent / "restored.tar.gz"
+    staged.write_bytes(data)
+    with tarfile.open(staged) as tar:
+        return tar.extractfile(f"{NAME}/generation.txt").read().decode()[:1]
+
+
+def test_each_form_replaces_the_other_and_logs_accumulate(tmp_path):
+    work = tmp_path / "work"
+    work.mkdir()
+    gpu_runs = work / "gpu_runs"
+
+    call1 = tmp_path / "call1"
+    call1.mkdir()
+    _archive(call1 / f"{NAME}.tar.gz", 1)
+    (call1 / f"{NAME}.log").write_text("call 1\n\n")
+    (call1 / f"{NAME}.xla.tar.gz").write_bytes(b"cache")
+    result = _call(work, call1)
+    assert result.returncode == 0, result.stderr
+    assert _restored_generation(gpu_runs) == "1"
+    assert (gpu_runs / f"{NAME}.xla.tar.gz").read_bytes() == b"cache"
+
+    # The second call's archive came back in pieces: the whole one of call 1 must go.
+    call2 = tmp_path / "call2"
+    call2.mkdir()
+    data = _archive(tmp_path / "whole2.tar.gz", 2)
+    half = len(data) // 2
+    (call2 / f"{NAME}.tar.gz.part00").write_bytes(data[:half])
+    (call2 / f"{NAME}.tar.gz.part01").write_bytes(data[half:])
+    (call2 / f"{NAME}.log").write_text("call 2\n")
+    result = _call(work, call2)
+    assert result.returncode == 0, result.stderr
+    assert not (gpu_runs / f"{NAME}.tar.gz").exists()
+    assert _restored_generation(gpu_runs) == "2"
+
+    # The third came back whole again: the pieces of call 2 must go.
+    call3 = tmp_path / "call3"
+    call3.mkdir()
+    _archive(call3 / f"{NAME}.tar.gz", 3)
+    result = _call(work, call3)
+    assert result.returncode == 0, result.stderr
+    assert not list(gpu_runs.glob(f"{NAME}.tar.gz.part*"))
+    assert _restored_generation(gpu_runs) == "3"
+    # Blank lines are dropped; the cache of call 1 stays (call 3 returned none).
+    assert (gpu_runs / f"{NAME}.calls.log").read_text() == "call 1\ncall 2\n"
+    assert (gpu_runs / f"{NAME}.xla.tar.gz").exists()
+
+
+def test_a_call_without_an_archive_fails_and_keeps_the_old_state(tmp_path):
+    work = tmp_path / "work"
+    (work / "gpu_runs").mkdir(parents=True)
+    kept = _archive(work / "gpu_runs" / f"{NAME}.tar.gz", 1)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = _call(work, empty)
+    assert result.returncode != 0
+    assert "holds no archive" in result.stderr
+    assert (work / "gpu_runs" / f"{NAME}.tar.gz").read_bytes() == kept
+
+    missing = _call(work, tmp_path / "nowhere")
+    assert missing.returncode != 0
+    assert "no folder" in missing.stderr
+
+
+def test_a_truncated_archive_is_refused_and_the_old_state_kept(tmp_path):
+    work = tmp_path / "work"
+    (work / "gpu_runs").mkdir(parents=True)
+    kept = _archive(work / "gpu_runs" / f"{NAME}.tar.gz", 1)
+    call = tmp_path / "call"
+    call.mkdir()
+    data = _archive(tmp_path / "whole2.tar.gz", 2)
+    (call / f"{NAME}.tar.gz.part00").write_bytes(data[: len(data) // 2])  # part01 never came
+    result = _call(work, call)
+    assert result.returncode != 0
+    assert "unreadable" in result.stderr
+    assert (work / "gpu_runs" / f"{NAME}.tar.gz").read_bytes() == kept
+    assert not list((work / "gpu_runs").glob(f"{NAME}.tar.gz.part*"))
