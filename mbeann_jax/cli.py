@@ -150,6 +150,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="replay each algorithm's best-ever champion for N episodes in gymnasium.make "
         "(reset seeds 0..N-1) and add the returns to the report (default 0: no replay)",
     )
+    p.add_argument(
+        "--trial-episodes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="replay every trial's best-ever champion for N episodes in gymnasium.make and "
+        "test the per-trial mean returns pairwise like the fitness (default 0: no replay)",
+    )
     return parser
 
 
@@ -282,7 +290,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from mbeann_jax.report import report
 
     out = args.out or str(Path(args.run_dirs[0]) / "report")
-    rep = report(args.run_dirs, out, alpha=args.alpha, gymnasium_episodes=args.gymnasium_episodes)
+    rep = report(
+        args.run_dirs,
+        out,
+        alpha=args.alpha,
+        gymnasium_episodes=args.gymnasium_episodes,
+        trial_episodes=args.trial_episodes,
+    )
     for task, table in rep.tables.items():
         n_sig = 0 if table is None else sum(r.significant for r in table.rows)
         print(f"{task}: {len(rep.final[task])} algorithm(s), {n_sig} significant pair(s)")

@@ -26,6 +26,11 @@ its pooled runs and trials) is also replayed for N episodes in the real ``gymnas
 Gymnasium counterpart is skipped), and ``report.md`` / ``report.json`` get those returns. A
 champion's fitness is one episode, so the replay shows how much of it was luck.
 
+With ``trial_episodes=N`` (> 0), every trial's best-ever champion is replayed the same way, and
+its mean return over the N resets becomes one value per trial: a counterpart of the final best
+fitness that a lucky reset cannot inflate. ``report.md`` / ``report.json`` get its summary and
+the same pairwise tests as the fitness (not in the paper, which ranks by fitness alone).
+
 ``<task>`` is the task name in lower case (``halfcheetah-v5``). A directory without a
 ``history.csv`` is searched one level down, so the output folder of
 ``mbeann_jax.experiment.experiment`` (``out/<algorithm>/``) can be passed as a single directory.
@@ -70,6 +75,10 @@ class Report:
         link_tables: task -> the pairwise comparison of the final best individual's links
             (None with a single algorithm, or when a history has no ``best_links``).
         final_links: task -> algorithm -> links of each trial's final best individual.
+        trial_replays: task -> algorithm -> the mean Gymnasium return of each trial's best-ever
+            champion (see :func:`replay_trial_champions`); empty without ``trial_episodes``.
+        trial_replay_tables: task -> the pairwise comparison of those means (None with a single
+            algorithm).
     """
 
     out_dir: Path
@@ -82,6 +91,8 @@ class Report:
     replays: dict[str, dict[str, dict[str, Any]]] = dataclasses.field(default_factory=dict)
     link_tables: dict[str, ComparisonTable | None] = dataclasses.field(default_factory=dict)
     final_links: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
+    trial_replays: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
+    trial_replay_tables: dict[str, ComparisonTable | None] = dataclasses.field(default_factory=dict)
 
 
 def replay_best_champion(
@@ -130,6 +141,55 @@ def replay_best_champion(
     }
 
 
+def replay_trial_champions(
+    runs: Sequence[RunData], episodes: int, seed: int = 0
+) -> list[dict[str, Any]]:
+    """Replay the best-ever champion of every trial of some runs in ``gymnasium.make``.
+
+    A champion is chosen on one episode, so the fittest of a long run is increasingly a lucky
+    reset (``docs/results.md``). The mean return of each trial's champion over ``episodes``
+    resets is the robust counterpart of its fitness, one value per trial.
+
+    Args:
+        runs: the pooled runs of one algorithm on one task.
+        episodes: episodes per champion; episode i resets with ``seed + i``.
+        seed: first reset seed.
+
+    Returns:
+        One ``{"run", "trial", "generation", "fitness", "gym_mean", "gym_std", "returns"}`` per
+        trial that has a best-champion file, in run order, then trial order.
+    """
+    from mbeann_jax.replay import gymnasium_returns, load_best_champion
+
+    out: list[dict[str, Any]] = []
+    for run in runs:
+        for trial in sorted({int(k) for k in run.trials}):
+            try:
+                champion = load_best_champion(run.path, trial=trial)
+            except ValueError:  # this trial has no champion file yet
+                continue
+            returns = gymnasium_returns(
+                champion,
+                episodes,
+                max_steps=int(run.setting("episode_steps", 1000)),
+                seed=seed,
+                env_options=run.setting("env_options", {}),
+            )
+            fitness = champion.get("fitness")
+            out.append(
+                {
+                    "run": str(run.path),
+                    "trial": trial,
+                    "generation": int(champion["generation"]),
+                    "fitness": None if fitness is None else float(fitness),
+                    "gym_mean": float(np.mean(returns)),
+                    "gym_std": float(np.std(returns)),
+                    "returns": returns.tolist(),
+                }
+            )
+    return out
+
+
 def _replay_rows(replays: dict[str, dict[str, Any]], episodes: int) -> list[str]:
     rows = [
         f"Best-ever champion of each algorithm replayed in `gymnasium.make` ({episodes} "
@@ -145,6 +205,23 @@ def _replay_rows(replays: dict[str, dict[str, Any]], episodes: int) -> list[str]
             f"| {r['fitness']:.1f} | {r['gym_mean']:.1f} | {r['gym_std']:.1f} |"
         )
     return rows + [""]
+
+
+def _trial_replay_rows(
+    means: dict[str, np.ndarray], episodes: int, table: ComparisonTable | None
+) -> list[str]:
+    rows = [
+        f"Every trial's best-ever champion replayed in `gymnasium.make` ({episodes} episodes "
+        f"each, reset seeds 0-{episodes - 1}); one value per trial, its mean return (fitness "
+        "is one episode, so this is the measure a lucky reset cannot inflate):",
+        "",
+    ]
+    if not means:
+        return rows + ["No trial has a champion file yet.", ""]
+    rows += _summary_rows(means) + [""]
+    if table is None:
+        return rows + ["Only one algorithm: no pairwise test.", ""]
+    return rows + ["The same tests on these means:", "", table.to_markdown()]
 
 
 def task_slug(task: str) -> str:
@@ -296,6 +373,7 @@ def report(
     alpha: float = 0.05,
     dpi: int = 110,
     gymnasium_episodes: int = 0,
+    trial_episodes: int = 0,
 ) -> Report:
     """Write the paper's figures and the Mann-Whitney U tables for a set of runs.
 
@@ -306,20 +384,27 @@ def report(
         dpi: figure resolution.
         gymnasium_episodes: replay each algorithm's best champion for this many episodes in
             Gymnasium (0: no replay).
+        trial_episodes: replay every trial's best-ever champion for this many episodes in
+            Gymnasium and test the per-trial mean returns pairwise (0: no replay).
 
     Returns:
         A :class:`Report` describing the files and the numbers.
 
     Raises:
         FileNotFoundError: if a run directory is missing.
-        ValueError: if a run's history is empty, or ``gymnasium_episodes`` is negative.
+        ValueError: if a run's history is empty, or ``gymnasium_episodes`` or
+            ``trial_episodes`` is not an integer >= 0.
     """
     import matplotlib.pyplot as plt
 
     from mbeann_jax.config import PAPER_TASKS
 
-    if int(gymnasium_episodes) != gymnasium_episodes or gymnasium_episodes < 0:
-        raise ValueError(f"gymnasium_episodes must be an integer >= 0, got {gymnasium_episodes!r}")
+    for name, value in (
+        ("gymnasium_episodes", gymnasium_episodes),
+        ("trial_episodes", trial_episodes),
+    ):
+        if int(value) != value or value < 0:
+            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
 
     if isinstance(run_dirs, (str, os.PathLike)):
         run_dirs = [run_dirs]
@@ -341,6 +426,8 @@ def report(
     finals: dict[str, dict[str, np.ndarray]] = {}
     runs_used: dict[str, dict[str, list[Path]]] = {}
     replays: dict[str, dict[str, dict[str, Any]]] = {}
+    trial_replays: dict[str, dict[str, np.ndarray]] = {}
+    trial_replay_tables: dict[str, ComparisonTable | None] = {}
     md = ["# Results", ""]
     js: dict[str, Any] = {"alpha": alpha, "tasks": {}}
     for task in sorted(by_task):
@@ -419,6 +506,18 @@ def report(
             md += gap + _replay_rows(replays[task], gymnasium_episodes)
         elif gymnasium_episodes:
             md += ["", f"{task} has no Gymnasium counterpart: no replay.", ""]
+        per_trial: dict[str, list[dict[str, Any]]] = {}
+        if trial_episodes and task in PAPER_TASKS:
+            per_trial = {
+                a: replay_trial_champions(by_task[task][a], trial_episodes) for a in groups
+            }
+            means = {a: np.array([r["gym_mean"] for r in rs]) for a, rs in per_trial.items() if rs}
+            trial_replays[task] = means
+            trial_table = trial_replay_tables[task] = _pairwise_table(means, alpha)
+            gap = [] if md[-1] == "" or md[-1].endswith("\n") else [""]
+            md += gap + _trial_replay_rows(means, trial_episodes, trial_table)
+        elif trial_episodes:
+            md += ["", f"{task} has no Gymnasium counterpart: no trial replays.", ""]
         js["tasks"][task] = {
             "runs": {a: [str(p) for p in ps] for a, ps in runs_used[task].items()},
             "final_best": {a: v.tolist() for a, v in final.items()},
@@ -429,6 +528,12 @@ def report(
             "final_links": {a: v.tolist() for a, v in links.items()},
             "link_tests": link_table.as_dicts() if link_table is not None else [],
             "gymnasium_replays": replays.get(task, {}),
+            "trial_replays": per_trial,
+            "trial_replay_tests": (
+                trial_replay_tables[task].as_dicts()
+                if trial_replay_tables.get(task) is not None
+                else []
+            ),
         }
 
     md_path = out / "report.md"
@@ -446,4 +551,6 @@ def report(
         replays=replays,
         link_tables=link_tables,
         final_links=final_links,
+        trial_replays=trial_replays,
+        trial_replay_tables=trial_replay_tables,
     )

@@ -199,6 +199,28 @@ def test_experiment_resume_and_report(tmp_path: Path, monkeypatch: pytest.Monkey
     with pytest.raises(ValueError, match="gymnasium_episodes"):
         report([out], out / "report", gymnasium_episodes=-1)
 
+    # Every trial's champion, replayed: one mean return per trial, tested like the fitness.
+    rep = report([out], out / "report", trial_episodes=2)
+    md = rep.markdown_path.read_text()
+    assert "Every trial's best-ever champion replayed in `gymnasium.make` (2 episodes each" in md
+    js = json.loads(rep.json_path.read_text())["tasks"]["HalfCheetah-v5"]
+    means = {}
+    for a in algs:
+        expected = [
+            float(np.mean(gymnasium_returns(load_best_champion(out / a, trial=k), 2, 30, 0)))
+            for k in range(2)
+        ]
+        assert [r["trial"] for r in js["trial_replays"][a]] == [0, 1]
+        np.testing.assert_allclose([r["gym_mean"] for r in js["trial_replays"][a]], expected)
+        np.testing.assert_allclose(rep.trial_replays["HalfCheetah-v5"][a], expected)
+        means[a] = expected
+    p = float(scipy.stats.mannwhitneyu(*means.values(), alternative="two-sided").pvalue)
+    (test,) = js["trial_replay_tests"]
+    assert test["pvalue"] == pytest.approx(p) and test["pvalue_corrected"] == pytest.approx(p)
+    assert rep.trial_replay_tables["HalfCheetah-v5"].n_pairs == 1
+    with pytest.raises(ValueError, match="trial_episodes"):
+        report([out], out / "report", trial_episodes=1.5)
+
 
 def test_report_warns_about_incomplete_and_mixed_runs(tmp_path: Path) -> None:
     a = _write_run(tmp_path / "runs", "Hopper-v5", "mbeann", 3, 4, 0)
