@@ -296,6 +296,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         alpha=args.alpha,
         gymnasium_episodes=args.gymnasium_episodes,
         trial_episodes=args.trial_episodes,
+        progress=True,
     )
     for task, table in rep.tables.items():
         n_sig = 0 if table is None else sum(r.significant for r in table.rows)

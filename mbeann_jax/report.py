@@ -95,6 +95,32 @@ class Report:
     trial_replay_tables: dict[str, ComparisonTable | None] = dataclasses.field(default_factory=dict)
 
 
+def _replay_champion(
+    run: RunData, champion: dict[str, Any], episodes: int, seed: int
+) -> dict[str, Any]:
+    """Play ``champion`` (of ``run``) in ``gymnasium.make`` at the run's episode length and
+    Gymnasium options; the record that the report's replay tables and JSON hold."""
+    from mbeann_jax.replay import gymnasium_returns
+
+    returns = gymnasium_returns(
+        champion,
+        episodes,
+        max_steps=int(run.setting("episode_steps", 1000)),
+        seed=seed,
+        env_options=run.setting("env_options", {}),
+    )
+    fitness = champion.get("fitness")
+    return {
+        "run": str(run.path),
+        "trial": int(champion["trial"]),
+        "generation": int(champion["generation"]),
+        "fitness": None if fitness is None else float(fitness),
+        "gym_mean": float(np.mean(returns)),
+        "gym_std": float(np.std(returns)),
+        "returns": returns.tolist(),
+    }
+
+
 def replay_best_champion(
     runs: Sequence[RunData], episodes: int, seed: int = 0
 ) -> dict[str, Any] | None:
@@ -109,7 +135,7 @@ def replay_best_champion(
         ``{"run", "trial", "generation", "fitness", "gym_mean", "gym_std", "returns"}``, or
         None when no run has a champion file yet.
     """
-    from mbeann_jax.replay import gymnasium_returns, load_best_champion
+    from mbeann_jax.replay import load_best_champion
 
     best: tuple[float, dict[str, Any], RunData] | None = None
     for run in runs:
@@ -122,27 +148,12 @@ def replay_best_champion(
             best = (fitness, champion, run)
     if best is None:
         return None
-    fitness, champion, run = best
-    returns = gymnasium_returns(
-        champion,
-        episodes,
-        max_steps=int(run.setting("episode_steps", 1000)),
-        seed=seed,
-        env_options=run.setting("env_options", {}),
-    )
-    return {
-        "run": str(run.path),
-        "trial": int(champion["trial"]),
-        "generation": int(champion["generation"]),
-        "fitness": fitness,
-        "gym_mean": float(np.mean(returns)),
-        "gym_std": float(np.std(returns)),
-        "returns": returns.tolist(),
-    }
+    _, champion, run = best
+    return _replay_champion(run, champion, episodes, seed)
 
 
 def replay_trial_champions(
-    runs: Sequence[RunData], episodes: int, seed: int = 0
+    runs: Sequence[RunData], episodes: int, seed: int = 0, progress: str | None = None
 ) -> list[dict[str, Any]]:
     """Replay the best-ever champion of every trial of some runs in ``gymnasium.make``.
 
@@ -154,39 +165,24 @@ def replay_trial_champions(
         runs: the pooled runs of one algorithm on one task.
         episodes: episodes per champion; episode i resets with ``seed + i``.
         seed: first reset seed.
+        progress: a label for a progress bar (on stderr), or None for none.
 
     Returns:
         One ``{"run", "trial", "generation", "fitness", "gym_mean", "gym_std", "returns"}`` per
         trial that has a best-champion file, in run order, then trial order.
     """
-    from mbeann_jax.replay import gymnasium_returns, load_best_champion
+    from tqdm.auto import tqdm
 
+    from mbeann_jax.replay import load_best_champion
+
+    jobs = [(run, int(k)) for run in runs for k in sorted({int(k) for k in run.trials})]
     out: list[dict[str, Any]] = []
-    for run in runs:
-        for trial in sorted({int(k) for k in run.trials}):
-            try:
-                champion = load_best_champion(run.path, trial=trial)
-            except ValueError:  # this trial has no champion file yet
-                continue
-            returns = gymnasium_returns(
-                champion,
-                episodes,
-                max_steps=int(run.setting("episode_steps", 1000)),
-                seed=seed,
-                env_options=run.setting("env_options", {}),
-            )
-            fitness = champion.get("fitness")
-            out.append(
-                {
-                    "run": str(run.path),
-                    "trial": trial,
-                    "generation": int(champion["generation"]),
-                    "fitness": None if fitness is None else float(fitness),
-                    "gym_mean": float(np.mean(returns)),
-                    "gym_std": float(np.std(returns)),
-                    "returns": returns.tolist(),
-                }
-            )
+    for run, trial in tqdm(jobs, desc=progress, unit="champion", disable=progress is None):
+        try:
+            champion = load_best_champion(run.path, trial=trial)
+        except ValueError:  # this trial has no champion file yet
+            continue
+        out.append(_replay_champion(run, champion, episodes, seed))
     return out
 
 
@@ -200,9 +196,10 @@ def _replay_rows(replays: dict[str, dict[str, Any]], episodes: int) -> list[str]
         "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     for alg, r in replays.items():  # the run tells pooled runs' trial numbers apart
+        fitness = "-" if r["fitness"] is None else f"{r['fitness']:.1f}"
         rows.append(
             f"| {plot.label_of(alg)} | `{r['run']}` | {r['trial']} | {r['generation']} "
-            f"| {r['fitness']:.1f} | {r['gym_mean']:.1f} | {r['gym_std']:.1f} |"
+            f"| {fitness} | {r['gym_mean']:.1f} | {r['gym_std']:.1f} |"
         )
     return rows + [""]
 
@@ -374,6 +371,7 @@ def report(
     dpi: int = 110,
     gymnasium_episodes: int = 0,
     trial_episodes: int = 0,
+    progress: bool = False,
 ) -> Report:
     """Write the paper's figures and the Mann-Whitney U tables for a set of runs.
 
@@ -386,6 +384,7 @@ def report(
             Gymnasium (0: no replay).
         trial_episodes: replay every trial's best-ever champion for this many episodes in
             Gymnasium and test the per-trial mean returns pairwise (0: no replay).
+        progress: show a progress bar (stderr) while the trials' champions are replayed.
 
     Returns:
         A :class:`Report` describing the files and the numbers.
@@ -509,7 +508,12 @@ def report(
         per_trial: dict[str, list[dict[str, Any]]] = {}
         if trial_episodes and task in PAPER_TASKS:
             per_trial = {
-                a: replay_trial_champions(by_task[task][a], trial_episodes) for a in groups
+                a: replay_trial_champions(
+                    by_task[task][a],
+                    trial_episodes,
+                    progress=f"{task} {plot.label_of(a)}" if progress else None,
+                )
+                for a in groups
             }
             means = {a: np.array([r["gym_mean"] for r in rs]) for a, rs in per_trial.items() if rs}
             trial_replays[task] = means
