@@ -175,7 +175,7 @@ def replay_trial_champions(
 
     from mbeann_jax.replay import load_best_champion
 
-    jobs = [(run, int(k)) for run in runs for k in sorted({int(k) for k in run.trials})]
+    jobs = [(run, trial) for run in runs for trial in run.trials.tolist()]  # sorted, distinct
     out: list[dict[str, Any]] = []
     for run, trial in tqdm(jobs, desc=progress, unit="champion", disable=progress is None):
         try:

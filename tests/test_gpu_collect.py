@@ -26,6 +26,14 @@ def _archive(path: Path, generation: int) -> bytes:
     return path.read_bytes()
 
 
+def _workdir_holding_an_archive(tmp_path: Path) -> tuple[Path, bytes]:
+    """A checkout whose ``gpu_runs/`` holds a good archive (generation 1); returns it and the
+    archive's bytes, which a failed collect must leave as they are."""
+    work = tmp_path / "work"
+    (work / "gpu_runs").mkdir(parents=True)
+    return work, _archive(work / "gpu_runs" / f"{NAME}.tar.gz", 1)
+
+
 def _call(workdir: Path, files_at: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
         ["bash", str(SCRIPT), NAME, str(files_at)],
@@ -92,9 +100,7 @@ def test_each_form_replaces_the_other_and_logs_accumulate(tmp_path):
 
 
 def test_a_call_without_an_archive_fails_and_keeps_the_old_state(tmp_path):
-    work = tmp_path / "work"
-    (work / "gpu_runs").mkdir(parents=True)
-    kept = _archive(work / "gpu_runs" / f"{NAME}.tar.gz", 1)
+    work, kept = _workdir_holding_an_archive(tmp_path)
     empty = tmp_path / "empty"
     empty.mkdir()
     result = _call(work, empty)
@@ -108,9 +114,7 @@ def test_a_call_without_an_archive_fails_and_keeps_the_old_state(tmp_path):
 
 
 def test_a_truncated_archive_is_refused_and_the_old_state_kept(tmp_path):
-    work = tmp_path / "work"
-    (work / "gpu_runs").mkdir(parents=True)
-    kept = _archive(work / "gpu_runs" / f"{NAME}.tar.gz", 1)
+    work, kept = _workdir_holding_an_archive(tmp_path)
     call = tmp_path / "call"
     call.mkdir()
     data = _archive(tmp_path / "whole2.tar.gz", 2)
