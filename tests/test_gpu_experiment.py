@@ -1,0 +1,102 @@
+"""``benchmarks/gpu_experiment.sh``: a device call that always brings its run archive back.
+
+The experiment's ``--time-limit`` is soft (the next generation is judged by the last, and one
+that recompiles takes longer), so the script also kills it at a hard deadline and packs the run
+directory anyway: a device timeout would otherwise lose the whole call's work. These tests run
+the script off the device, with the wheel installation replaced (``MBEANN_SETUP``) and
+``python`` replaced by a stub that writes a marker into the run directory and then either
+returns or hangs.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import tarfile
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / "benchmarks" / "gpu_experiment.sh"
+NAME = "run-y"
+
+STUB = """#!/usr/bin/env bash
+# Stands in for `python -m mbeann_jax.cli experiment --out runs/NAME ...`.
+mkdir -p runs/{name}
+echo checkpointed > runs/{name}/marker.txt
+echo "stub experiment: $*"
+{tail}
+"""
+
+
+def _workdir(tmp_path: Path, hang: bool) -> tuple[Path, dict[str, str]]:
+    """A checkout with the script, a stub ``python`` first on PATH and an empty ``$OUT``."""
+    work = tmp_path / "work"
+    (work / "benchmarks").mkdir(parents=True)
+    (work / "benchmarks" / "gpu_experiment.sh").write_bytes(SCRIPT.read_bytes())
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    stub = bin_dir / "python"
+    stub.write_text(STUB.format(name=NAME, tail="exec sleep 60" if hang else "exit 0"))
+    stub.chmod(0o755)
+    (tmp_path / "out").mkdir()
+    env = {
+        **os.environ,
+        "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
+        "OUT": str(tmp_path / "out"),
+        "MBEANN_SETUP": "/dev/null",
+    }
+    return work, env
+
+
+def _call(work: Path, env: dict[str, str], *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", "benchmarks/gpu_experiment.sh", NAME, *args],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=60,
+    )
+
+
+def _archived_marker(out: Path) -> str:
+    with tarfile.open(out / f"{NAME}.tar.gz") as tar:
+        return tar.extractfile(f"{NAME}/marker.txt").read().decode().strip()
+
+
+def test_a_hung_experiment_is_killed_at_the_deadline_and_still_archived(tmp_path):
+    work, env = _workdir(tmp_path, hang=True)
+    started = time.perf_counter()
+    done = _call(work, {**env, "MBEANN_GRACE": "1"}, "1", "--trials", "2")
+    took = time.perf_counter() - started
+    assert done.returncode == 3, done.stderr  # not 124, which the device reads as its timeout
+    assert took < 30  # killed at 1 + 1 s, not after the stub's 60 s
+    out = tmp_path / "out"
+    assert _archived_marker(out) == "checkpointed"
+    log = (out / f"{NAME}.log").read_text()
+    assert "hard deadline: the experiment was killed at 2 s" in log
+    assert "--time-limit 1 --trials 2" in log
+
+
+def test_an_experiment_that_ends_in_time_is_archived_without_a_kill(tmp_path):
+    work, env = _workdir(tmp_path, hang=False)
+    done = _call(work, env, "30")
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / "out"
+    assert _archived_marker(out) == "checkpointed"
+    log = (out / f"{NAME}.log").read_text()
+    assert "hard deadline" not in log
+    assert "experiment call:" in log and "exit 0" in log
+
+
+@pytest.mark.parametrize(("seconds", "grace"), [("9.5", "15"), ("600", "ten")])
+def test_seconds_and_grace_must_be_whole_numbers(tmp_path, seconds, grace):
+    work, env = _workdir(tmp_path, hang=False)
+    done = _call(work, {**env, "MBEANN_GRACE": grace}, seconds)
+    assert done.returncode == 2
+    assert "must be whole seconds" in done.stderr
+    assert not (tmp_path / "out" / f"{NAME}.tar.gz").exists()
