@@ -156,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         metavar="N",
         help="replay every trial's best-ever champion for N episodes in gymnasium.make and "
-        "test the per-trial mean returns pairwise like the fitness (default 0: no replay)",
+        "test the per-trial mean returns pairwise like the fitness, with a figure of each "
+        "champion's fitness against its mean return (default 0: no replay)",
     )
     return parser
 

@@ -462,9 +462,16 @@ def plot_final(
         The axes.
     """
     ax = _new_ax(ax)
-    samples = final_samples(runs, column)
+    ylabel = "final best fitness" if column == "best" else column
+    return _box_strip(ax, final_samples(runs, column), ylabel, title, seed)
+
+
+def _box_strip(
+    ax: Axes, samples: Mapping[str, np.ndarray], ylabel: str, title: str | None, seed: int
+) -> Axes:
+    """One box per algorithm (no fliers) with its values as jittered points on top."""
     labels = list(samples)
-    data = [samples[k] for k in labels]
+    data = [np.asarray(samples[k], dtype=float) for k in labels]
     ax.boxplot(
         data,
         positions=np.arange(1, len(labels) + 1),
@@ -478,11 +485,67 @@ def plot_final(
         ax.scatter(x, vals, s=18, color=color_of(label, i - 1), alpha=0.8, zorder=3)
     ax.set_xticks(np.arange(1, len(labels) + 1))
     ax.set_xticklabels([label_of(k) for k in labels], rotation=15)
-    ax.set_ylabel("final best fitness" if column == "best" else column)
+    ax.set_ylabel(ylabel)
     if title:
         ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
     return ax
+
+
+def plot_reevaluation(
+    replays: Mapping[str, Sequence[Mapping[str, Any]]],
+    episodes: int,
+    title: str | None = None,
+    seed: int = 0,
+) -> plt.Figure:
+    """Each trial's champion: its fitness (one episode) against its mean return over many.
+
+    The left panel plots every champion's fitness against its mean re-evaluated return, with
+    the diagonal where the two agree: how far below it a champion falls is the luck of the
+    episode that crowned it. The right panel is the box plot of the mean returns, one value per
+    trial, the re-evaluated counterpart of :func:`plot_final`.
+
+    Args:
+        replays: algorithm -> one record per trial with ``"fitness"`` and ``"gym_mean"`` (what
+            :func:`mbeann_jax.report.replay_trial_champions` returns); a record without a
+            fitness is left out of the left panel only.
+        episodes: the episodes each mean is over (for the labels).
+        title: the figure title (e.g. the task name).
+        seed: seed of the horizontal jitter of the right panel's points.
+
+    Returns:
+        The figure.
+
+    Raises:
+        ValueError: if no algorithm has a record.
+    """
+    replays = {a: list(rs) for a, rs in replays.items() if len(rs)}
+    if not replays:
+        raise ValueError("plot_reevaluation needs at least one trial's replay")
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11.5, 4.2))
+    lo, hi = np.inf, -np.inf
+    for i, (alg, records) in enumerate(replays.items()):
+        pairs = np.array(
+            [(r["fitness"], r["gym_mean"]) for r in records if r.get("fitness") is not None],
+            dtype=float,
+        ).reshape(-1, 2)
+        if pairs.size:
+            left.scatter(*pairs.T, s=22, color=color_of(alg, i), alpha=0.8, label=label_of(alg))
+            lo, hi = min(lo, pairs.min()), max(hi, pairs.max())
+    if np.isfinite(lo):
+        left.plot([lo, hi], [lo, hi], color="grey", lw=1, ls="--", label="return = fitness")
+        left.legend(fontsize=8)
+    left.set_xlabel("fitness (the one episode that crowned it)")
+    left.set_ylabel(f"mean return over {episodes} episodes")
+    left.set_title("each trial's best-ever champion")
+    left.grid(alpha=0.3)
+    means = {a: np.array([r["gym_mean"] for r in rs], dtype=float) for a, rs in replays.items()}
+    title_right = "mean return of each trial's champion"
+    _box_strip(right, means, f"mean return over {episodes} episodes", title_right, seed)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
 
 
 def plot_run_summary(runs: RunsLike, title: str | None = None) -> plt.Figure:

@@ -66,7 +66,8 @@ class Report:
         out_dir: the output directory.
         markdown_path: ``out_dir / "report.md"``.
         json_path: ``out_dir / "report.json"``.
-        figures: task -> {"fitness", "topology", "final"} -> PNG path.
+        figures: task -> {"fitness", "topology", "final"}, plus "steps" when the histories
+            count env steps and "reevaluation" with ``trial_episodes`` -> PNG path.
         tables: task -> the pairwise comparison (None with a single algorithm).
         final: task -> algorithm -> final best fitness of each trial.
         runs: task -> algorithm -> the run directories pooled.
@@ -520,6 +521,14 @@ def report(
             trial_table = trial_replay_tables[task] = _pairwise_table(means, alpha)
             gap = [] if md[-1] == "" or md[-1].endswith("\n") else [""]
             md += gap + _trial_replay_rows(means, trial_episodes, trial_table)
+            if means:
+                fig = plot.plot_reevaluation(per_trial, trial_episodes, title=task)
+                figs["reevaluation"] = plot.save_figure(
+                    fig, out / f"{slug}_reevaluation.png", dpi=dpi
+                )
+                caption = "each trial's champion, fitness against its mean return"
+                gap = [] if md[-1] == "" or md[-1].endswith("\n") else [""]
+                md += gap + [f"![{task}: {caption}]({figs['reevaluation'].name})", ""]
         elif trial_episodes:
             md += ["", f"{task} has no Gymnasium counterpart: no trial replays.", ""]
         js["tasks"][task] = {

@@ -120,6 +120,33 @@ def test_plot_figures(tmp_path: Path, histories: dict[str, dict]) -> None:
         plot.curve_stats(histories, "nope")
 
 
+def test_plot_reevaluation_places_every_champion() -> None:
+    replays = {
+        "mbeann": [
+            {"fitness": 100.0, "gym_mean": 80.0},
+            {"fitness": 120.0, "gym_mean": 40.0},
+            {"fitness": None, "gym_mean": 10.0},  # in the box plot, not the scatter
+        ],
+        "split-mbeann": [{"fitness": 150.0, "gym_mean": 150.0}],
+        "in-mbeann": [],  # no champion yet: left out
+    }
+    fig = plot.plot_reevaluation(replays, episodes=7, title="T")
+    left, right = fig.axes
+    scatter = [c for c in left.collections if len(c.get_offsets())]
+    np.testing.assert_allclose(scatter[0].get_offsets(), [[100, 80], [120, 40]])
+    np.testing.assert_allclose(scatter[1].get_offsets(), [[150, 150]])
+    (diagonal,) = left.get_lines()
+    np.testing.assert_allclose(diagonal.get_xdata(), [40, 150])
+    np.testing.assert_allclose(diagonal.get_ydata(), [40, 150])
+    assert left.get_ylabel() == right.get_ylabel() == "mean return over 7 episodes"
+    points = [c for c in right.collections if len(c.get_offsets())]
+    np.testing.assert_allclose(np.sort(points[0].get_offsets()[:, 1]), [10, 40, 80])
+    assert [t.get_text() for t in right.get_xticklabels()] == ["MBEANN", "SPLIT-MBEANN"]
+    plt.close(fig)
+    with pytest.raises(ValueError, match="at least one"):
+        plot.plot_reevaluation({"mbeann": []}, episodes=7)
+
+
 @pytest.fixture(scope="module")
 def grown() -> Genome:
     rng = np.random.default_rng(5)

@@ -218,6 +218,9 @@ def test_experiment_resume_and_report(tmp_path: Path, monkeypatch: pytest.Monkey
     (test,) = js["trial_replay_tests"]
     assert test["pvalue"] == pytest.approx(p) and test["pvalue_corrected"] == pytest.approx(p)
     assert rep.trial_replay_tables["HalfCheetah-v5"].n_pairs == 1
+    figure = rep.figures["HalfCheetah-v5"]["reevaluation"]
+    assert figure.read_bytes()[:8] == PNG and js["figures"]["reevaluation"] == figure.name
+    assert f"({figure.name})" in md
     with pytest.raises(ValueError, match="trial_episodes"):
         report([out], out / "report", trial_episodes=1.5)
 
