@@ -222,6 +222,12 @@ def _trial_replay_rows(
     return rows + ["The same tests on these means:", "", table.to_markdown()]
 
 
+def _blank_line_after(md: list[str]) -> list[str]:
+    """The blank line that separates the next markdown block from ``md``'s last one, unless
+    that block already ends with one (an empty line, or a test table ending in a newline)."""
+    return [] if md[-1] == "" or md[-1].endswith("\n") else [""]
+
+
 def task_slug(task: str) -> str:
     """File-name form of a task name (``HalfCheetah-v5`` -> ``halfcheetah-v5``).
 
@@ -502,8 +508,7 @@ def report(
         if gymnasium_episodes and task in PAPER_TASKS:
             played = {a: replay_best_champion(by_task[task][a], gymnasium_episodes) for a in groups}
             replays[task] = {a: r for a, r in played.items() if r is not None}
-            gap = [] if md[-1].endswith("\n") else [""]  # the test table ends a line
-            md += gap + _replay_rows(replays[task], gymnasium_episodes)
+            md += _blank_line_after(md) + _replay_rows(replays[task], gymnasium_episodes)
         elif gymnasium_episodes:
             md += ["", f"{task} has no Gymnasium counterpart: no replay.", ""]
         per_trial: dict[str, list[dict[str, Any]]] = {}
@@ -519,16 +524,15 @@ def report(
             means = {a: np.array([r["gym_mean"] for r in rs]) for a, rs in per_trial.items() if rs}
             trial_replays[task] = means
             trial_table = trial_replay_tables[task] = _pairwise_table(means, alpha)
-            gap = [] if md[-1] == "" or md[-1].endswith("\n") else [""]
-            md += gap + _trial_replay_rows(means, trial_episodes, trial_table)
+            md += _blank_line_after(md) + _trial_replay_rows(means, trial_episodes, trial_table)
             if means:
                 fig = plot.plot_reevaluation(per_trial, trial_episodes, title=task)
                 figs["reevaluation"] = plot.save_figure(
                     fig, out / f"{slug}_reevaluation.png", dpi=dpi
                 )
                 caption = "each trial's champion, fitness against its mean return"
-                gap = [] if md[-1] == "" or md[-1].endswith("\n") else [""]
-                md += gap + [f"![{task}: {caption}]({figs['reevaluation'].name})", ""]
+                md += _blank_line_after(md)
+                md += [f"![{task}: {caption}]({figs['reevaluation'].name})", ""]
         elif trial_episodes:
             md += ["", f"{task} has no Gymnasium counterpart: no trial replays.", ""]
         js["tasks"][task] = {
