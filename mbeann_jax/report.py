@@ -512,6 +512,7 @@ def report(
         elif gymnasium_episodes:
             md += ["", f"{task} has no Gymnasium counterpart: no replay.", ""]
         per_trial: dict[str, list[dict[str, Any]]] = {}
+        trial_table: ComparisonTable | None = None
         if trial_episodes and task in PAPER_TASKS:
             per_trial = {
                 a: replay_trial_champions(
@@ -546,11 +547,7 @@ def report(
             "link_tests": link_table.as_dicts() if link_table is not None else [],
             "gymnasium_replays": replays.get(task, {}),
             "trial_replays": per_trial,
-            "trial_replay_tests": (
-                trial_replay_tables[task].as_dicts()
-                if trial_replay_tables.get(task) is not None
-                else []
-            ),
+            "trial_replay_tests": trial_table.as_dicts() if trial_table is not None else [],
         }
 
     md_path = out / "report.md"
