@@ -131,6 +131,13 @@ def build_parser() -> argparse.ArgumentParser:
         "that would end past it (run the same command again to resume)",
     )
     p.add_argument(
+        "--es-env-steps",
+        type=int,
+        default=None,
+        help="openai-es: env-step budget per trial (default SPLIT-MBEANN's mean, from the "
+        "same experiment), e.g. to run the baseline alone for several experiments' trials",
+    )
+    p.add_argument(
         "--no-batch-algorithms",
         action="store_true",
         help="run the algorithms one after the other instead of in shared device batches",
@@ -275,6 +282,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         stop_after=args.stop_after,
         batch_algorithms=not args.no_batch_algorithms,
         time_limit=args.time_limit,
+        es_env_steps=args.es_env_steps,
         **overrides,
     )
     for alg, action in result.actions.items():

@@ -27,7 +27,10 @@ are left to :func:`mbeann_jax.report.report` (``report(out, out / "report")``).
 
 The name ``"openai-es"`` adds the fixed-topology OpenAI-ES baseline
 (:mod:`mbeann_jax.openai_es`), run last with the IN-MBEANN preset's task settings and, where
-the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its mean). A partial
+the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its mean), or the
+budget ``es_env_steps`` names. The latter lets the baseline run as an experiment of its own,
+for example once for all the trials of several experiments, in one larger device batch: on
+HalfCheetah-v5 SPLIT-MBEANN's budget is exactly ``generations x population x 1000``. A partial
 OpenAI-ES run resumes from its latest checkpoint (or starts again if it has none yet); while
 any MBEANN run of the experiment is unfinished, the baseline waits (action ``"waiting"``).
 Under a ``time_limit`` (a job of several calls of limited length) it has calls of its own: it
@@ -164,6 +167,7 @@ def experiment(
     stop_after: int | None = None,
     batch_algorithms: bool = True,
     time_limit: float | None = None,
+    es_env_steps: int | None = None,
     **overrides: Any,
 ) -> ExperimentResult:
     """Run (or resume) every algorithm on one task, each into ``out/<algorithm>/``.
@@ -188,6 +192,9 @@ def experiment(
             advanced an MBEANN run, OpenAI-ES is ``"deferred"`` to the next call, which gives
             it the whole limit (its first generation compiles, and nothing tells in advance
             how long that takes).
+        es_env_steps: the OpenAI-ES baseline's env-step budget per trial (an integer >= 1),
+            in place of SPLIT-MBEANN's; needs ``"openai-es"`` among the algorithms. The
+            baseline still waits for any MBEANN run of the experiment to finish.
         **overrides: ``Config`` settings applied to every algorithm (``population``,
             ``generations``, ``episode_steps``, ``backend``, ...); None values are ignored.
 
@@ -208,6 +215,17 @@ def experiment(
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
         raise ValueError(f"stop_after must be an integer >= 1 or None, got {stop_after!r}")
+    if es_env_steps is not None:
+        if isinstance(es_env_steps, bool) or not isinstance(es_env_steps, int | np.integer):
+            raise ValueError(f"es_env_steps must be an integer >= 1, got {es_env_steps!r}")
+        if es_env_steps < 1:
+            raise ValueError(f"es_env_steps must be an integer >= 1, got {es_env_steps!r}")
+        if ES_NAME not in names:
+            raise ValueError(
+                f"es_env_steps is the {ES_NAME} baseline's budget, but the algorithms "
+                f"({', '.join(names)}) do not include {ES_NAME}"
+            )
+        es_env_steps = int(es_env_steps)
     trials, seed = int(trials), int(seed)
     mbeann_names = [a for a in names if a != ES_NAME]
     configs: dict[str, Any] = {a: presets.paper(task, a, **overrides) for a in mbeann_names}
@@ -219,6 +237,8 @@ def experiment(
     root.mkdir(parents=True, exist_ok=True)
 
     def es_budget() -> int | None:
+        if es_env_steps is not None:
+            return es_env_steps
         split = root / "split-mbeann"
         if (split / "history.csv").exists():
             return openai_es.env_steps_of_run(split, "mean")
@@ -238,6 +258,7 @@ def experiment(
         "trials": trials,
         "seed": seed,
         "overrides": {k: v for k, v in overrides.items() if v is not None},
+        **({"es_env_steps": es_env_steps} if es_env_steps is not None else {}),
         "status": dict(statuses),
     }
     _write_record(root, record)

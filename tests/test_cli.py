@@ -96,6 +96,16 @@ def test_run_resume_evaluate_on_the_toy_task(tmp_path, capsys):
         ),
         (["run", "--task", "PointReach-v0", "--algorithm", "mbeann", "--p-link", "3"], "p_link"),
         (["resume", "/nonexistent/run"], "no config.json"),
+        (
+            ["experiment", "--task", "PointReach-v0", "--algorithms", "mbeann"]
+            + ["--es-env-steps", "240"],
+            "do not include openai-es",
+        ),
+        (
+            ["experiment", "--task", "PointReach-v0", "--algorithms", "openai-es"]
+            + ["--es-env-steps", "0"],
+            "es_env_steps must be an integer >= 1",
+        ),
     ],
 )
 def test_bad_input_exits_with_a_clear_message(argv, message, capsys):

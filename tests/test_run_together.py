@@ -134,6 +134,67 @@ def test_experiment_es_baseline_waits_for_the_mbeann_runs(tmp_path):
     assert second.complete
 
 
+def test_experiment_es_alone_at_a_given_budget_equals_the_es_of_the_full_experiment(tmp_path):
+    from mbeann_jax.experiment import experiment
+    from mbeann_jax.openai_es import env_steps_of_run
+
+    settings = dict(population=6, generations=2, episode_steps=20, chunk_steps=10)
+    full = experiment(
+        "PointReach-v0", ["split-mbeann", "openai-es"], trials=1, out=tmp_path / "full", **settings
+    )
+    assert full.complete
+    budget = env_steps_of_run(tmp_path / "full" / "split-mbeann")
+    alone = experiment(
+        "PointReach-v0",
+        "openai-es",
+        trials=1,
+        out=tmp_path / "alone",
+        es_env_steps=budget,
+        **settings,
+    )
+    assert alone.actions == {"openai-es": "ran"} and alone.complete
+    # The same budget gives the same baseline, row for row, as the one run after SPLIT-MBEANN.
+    es_rows = _csv(tmp_path / "alone" / "openai-es" / "history.csv")
+    assert es_rows == _csv(tmp_path / "full" / "openai-es" / "history.csv")
+    assert len(es_rows) == 2  # 240 env steps: two generations of 1 + 2 x 3 episodes of 20 steps
+    record = json.loads((tmp_path / "alone" / "experiment.json").read_text())
+    assert record["es_env_steps"] == budget == 240
+    again = experiment(
+        "PointReach-v0",
+        "openai-es",
+        trials=1,
+        out=tmp_path / "alone",
+        es_env_steps=budget,
+        **settings,
+    )
+    assert again.actions == {"openai-es": "skipped"}
+    with pytest.raises(ValueError, match="env_step_budget"):
+        experiment(
+            "PointReach-v0",
+            "openai-es",
+            trials=1,
+            out=tmp_path / "alone",
+            es_env_steps=budget + 20,
+            **settings,
+        )
+
+
+@pytest.mark.parametrize("bad", [0, -5, 2.5, True, "240"])
+def test_experiment_es_env_steps_must_be_a_positive_integer(tmp_path, bad):
+    from mbeann_jax.experiment import experiment
+
+    with pytest.raises(ValueError, match="es_env_steps must be an integer >= 1"):
+        experiment("PointReach-v0", "openai-es", trials=1, out=tmp_path, es_env_steps=bad)
+
+
+def test_experiment_es_env_steps_needs_the_es_baseline(tmp_path):
+    from mbeann_jax.experiment import experiment
+
+    with pytest.raises(ValueError, match="do not include openai-es"):
+        experiment("PointReach-v0", "split-mbeann", trials=1, out=tmp_path, es_env_steps=240)
+    assert not (tmp_path / "experiment.json").exists()
+
+
 def test_experiment_time_limit_gives_the_es_baseline_calls_of_its_own(tmp_path, capsys):
     from mbeann_jax.experiment import experiment
 
