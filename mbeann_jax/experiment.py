@@ -216,9 +216,8 @@ def experiment(
     if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
         raise ValueError(f"stop_after must be an integer >= 1 or None, got {stop_after!r}")
     if es_env_steps is not None:
-        if isinstance(es_env_steps, bool) or not isinstance(es_env_steps, int | np.integer):
-            raise ValueError(f"es_env_steps must be an integer >= 1, got {es_env_steps!r}")
-        if es_env_steps < 1:
+        integer = isinstance(es_env_steps, int | np.integer) and not isinstance(es_env_steps, bool)
+        if not integer or es_env_steps < 1:
             raise ValueError(f"es_env_steps must be an integer >= 1, got {es_env_steps!r}")
         if ES_NAME not in names:
             raise ValueError(
