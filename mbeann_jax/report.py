@@ -187,6 +187,37 @@ def replay_trial_champions(
     return out
 
 
+def unreplayed_trials(
+    algorithm: str, runs: Sequence[RunData], replayed: Sequence[dict[str, Any]]
+) -> list[str]:
+    """Name the trials of some pooled runs that :func:`replay_trial_champions` left out.
+
+    A trial without a best-champion file (a run stopped before its first generation was
+    written, or a record copied without its ``champions/``) has no re-evaluated return, so the
+    re-evaluation covers fewer trials than the fitness table; the report says which.
+
+    Args:
+        algorithm: the algorithm's name, for the message.
+        runs: the pooled runs of one algorithm on one task.
+        replayed: what ``replay_trial_champions(runs, ...)`` returned.
+
+    Returns:
+        One warning per run that has trials without a champion file (none when all have one).
+    """
+    done = {(str(r["run"]), int(r["trial"])) for r in replayed}
+    notes = []
+    for run in runs:
+        left = [t for t in run.trials.tolist() if (str(run.path), int(t)) not in done]
+        if left:
+            shown = ", ".join(str(t) for t in left)
+            notes.append(
+                f"{plot.label_of(algorithm)}: trial(s) {shown} of `{run.path}` have no "
+                f"best-champion file, so the re-evaluation leaves them out "
+                f"({run.trials.size - len(left)} of {run.trials.size} trials of that run)."
+            )
+    return notes
+
+
 def _replay_rows(replays: dict[str, dict[str, Any]], episodes: int) -> list[str]:
     rows = [
         f"Best-ever champion of each algorithm replayed in `gymnasium.make` ({episodes} "
@@ -526,6 +557,12 @@ def report(
             trial_replays[task] = means
             trial_table = trial_replay_tables[task] = _pairwise_table(means, alpha)
             md += _blank_line_after(md) + _trial_replay_rows(means, trial_episodes, trial_table)
+            missing = [
+                n for a in groups for n in unreplayed_trials(a, by_task[task][a], per_trial[a])
+            ]
+            if missing:
+                md += [f"> **Warning:** {n}" for n in missing] + [""]
+                notes += missing
             if means:
                 fig = plot.plot_reevaluation(per_trial, trial_episodes, title=task)
                 figs["reevaluation"] = plot.save_figure(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -223,6 +224,29 @@ def test_experiment_resume_and_report(tmp_path: Path, monkeypatch: pytest.Monkey
     assert f"({figure.name})" in md
     with pytest.raises(ValueError, match="trial_episodes"):
         report([out], out / "report", trial_episodes=1.5)
+
+    # A record, the experiment without its checkpoints (as docs/results keeps the finished GPU
+    # runs), reports the same and still gives the OpenAI-ES budget.
+    from mbeann_jax.openai_es import env_steps_of_run
+
+    record = tmp_path / "record"
+    shutil.copytree(out, record, ignore=shutil.ignore_patterns("checkpoints", "report"))
+    assert list(out.rglob("checkpoints")) and not list(record.rglob("checkpoints"))
+    again = report([record], tmp_path / "record_report", trial_episodes=2)
+    assert again.markdown_path.read_text() == md.replace(str(out), str(record))
+    assert env_steps_of_run(record / "split-mbeann") == env_steps_of_run(out / "split-mbeann")
+    assert "have no best-champion file" not in md
+
+    # A trial without its champion file is left out of the re-evaluation, and the report says so.
+    (record / "mbeann" / "champions" / "trial01_best.json").unlink()
+    again = report([record], tmp_path / "record_report", trial_episodes=2)
+    note = (
+        f"MBEANN: trial(s) 1 of `{record / 'mbeann'}` have no best-champion file, so the "
+        "re-evaluation leaves them out (1 of 2 trials of that run)."
+    )
+    assert f"> **Warning:** {note}" in again.markdown_path.read_text()
+    assert json.loads(again.json_path.read_text())["tasks"]["HalfCheetah-v5"]["warnings"] == [note]
+    np.testing.assert_allclose(again.trial_replays["HalfCheetah-v5"]["mbeann"], means["mbeann"][:1])
 
 
 def test_report_warns_about_incomplete_and_mixed_runs(tmp_path: Path) -> None:
