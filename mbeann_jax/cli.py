@@ -135,7 +135,20 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="openai-es: env-step budget per trial (default SPLIT-MBEANN's mean, from the "
-        "same experiment), e.g. to run the baseline alone for several experiments' trials",
+        "same experiment); given, the baseline runs beside the MBEANN runs in their device "
+        "batch, or alone for several experiments' trials",
+    )
+    p.add_argument(
+        "--es-trials",
+        type=int,
+        default=None,
+        help="openai-es (with --es-env-steps): its number of trials, if not --trials",
+    )
+    p.add_argument(
+        "--es-seed",
+        type=int,
+        default=None,
+        help="openai-es (with --es-env-steps): its first seed, if not --seed",
     )
     p.add_argument(
         "--no-batch-algorithms",
@@ -283,6 +296,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         batch_algorithms=not args.no_batch_algorithms,
         time_limit=args.time_limit,
         es_env_steps=args.es_env_steps,
+        es_trials=args.es_trials,
+        es_seed=args.es_seed,
         **overrides,
     )
     for alg, action in result.actions.items():

@@ -996,6 +996,7 @@ def run_together(
     progress: bool | None = None,
     stop_after: int | None = None,
     time_limit: float | None = None,
+    evaluator: Evaluator | None = None,
 ) -> list[History]:
     """Several runs advanced in lockstep, those that share an evaluator in one device batch.
 
@@ -1017,12 +1018,17 @@ def run_together(
         progress: show one progress bar for all (default: when stderr is a terminal).
         stop_after: stop after this many lockstep generations in this call.
         time_limit: seconds this call may take (as in :func:`run`).
+        evaluator: the evaluator of every run, in place of the cached one of each run's
+            settings; all runs must then share one batch (the same ``batch_key`` and
+            ``episode_steps``). A :class:`mbeann_jax.shared_batch.BatchMember` puts the runs'
+            batch together with another loop's, e.g. the OpenAI-ES baseline's.
 
     Returns:
         Each run's :class:`History`, in the order of ``requests``.
 
     Raises:
-        ValueError: on bad arguments (as :func:`run`) or two runs with one ``out``.
+        ValueError: on bad arguments (as :func:`run`), two runs with one ``out``, or an
+            ``evaluator`` given for runs that do not share one batch.
     """
     from mbeann_jax.evaluation import batch_key
 
@@ -1036,12 +1042,19 @@ def run_together(
     if len(outs) != len(set(outs)):
         raise ValueError("two runs of run_together write to the same run directory")
     evaluators: dict[tuple[str, int], Evaluator] = {}
-    active = []
     for r in requests:
         _check_run_args(r.config, r.trials, r.seed, r.out, r.resume)
         key = (batch_key(r.config.task, r.config), r.config.episode_steps)
         if key not in evaluators:
-            evaluators[key] = get_evaluator(r.config.task, r.config)
+            evaluators[key] = evaluator or get_evaluator(r.config.task, r.config)
+    if evaluator is not None and len(evaluators) > 1:
+        raise ValueError(
+            "run_together's evaluator serves one batch, but these runs differ in task, backend, "
+            "environment options, chunking, devices or episode_steps"
+        )
+    active = []
+    for r in requests:
+        key = (batch_key(r.config.task, r.config), r.config.episode_steps)
         active.append(_ActiveRun(r.config, r.trials, r.seed, r.out, r.resume, evaluators[key]))
     tasks = sorted({r.config.task for r in requests})
     _advance(active, progress, stop_after, f"{len(active)} runs {','.join(tasks)}", time_limit)

@@ -31,11 +31,14 @@ the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its m
 budget ``es_env_steps`` names. The latter lets the baseline run as an experiment of its own,
 for example once for all the trials of several experiments, in one larger device batch: on
 HalfCheetah-v5 SPLIT-MBEANN's budget is exactly ``generations x population x 1000``. A partial
-OpenAI-ES run resumes from its latest checkpoint (or starts again if it has none yet); while
-any MBEANN run of the experiment is unfinished, the baseline waits (action ``"waiting"``).
-Under a ``time_limit`` (a job of several calls of limited length) it has calls of its own: it
-starts in the first call that finds the MBEANN runs complete, and stops before the limit with
-a checkpoint like them.
+OpenAI-ES run resumes from its latest checkpoint (or starts again if it has none yet). Without
+``es_env_steps``, while any MBEANN run of the experiment is unfinished, the baseline waits
+(action ``"waiting"``); under a ``time_limit`` (a job of several calls of limited length) it
+then has calls of its own: it starts in the first call that finds the MBEANN runs complete,
+and stops before the limit with a checkpoint like them. With ``es_env_steps`` it runs beside
+the MBEANN runs instead, in a thread of its own, its episodes in their device batch
+(:mod:`mbeann_jax.shared_batch`), and ``es_trials`` / ``es_seed`` may give it other trials than
+theirs.
 
 Example:
     >>> res = experiment("HalfCheetah-v5", ["mbeann", "split-mbeann"], trials=30,
@@ -48,6 +51,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -168,6 +172,8 @@ def experiment(
     batch_algorithms: bool = True,
     time_limit: float | None = None,
     es_env_steps: int | None = None,
+    es_trials: int | None = None,
+    es_seed: int | None = None,
     **overrides: Any,
 ) -> ExperimentResult:
     """Run (or resume) every algorithm on one task, each into ``out/<algorithm>/``.
@@ -193,8 +199,16 @@ def experiment(
             it the whole limit (its first generation compiles, and nothing tells in advance
             how long that takes).
         es_env_steps: the OpenAI-ES baseline's env-step budget per trial (an integer >= 1),
-            in place of SPLIT-MBEANN's; needs ``"openai-es"`` among the algorithms. The
-            baseline still waits for any MBEANN run of the experiment to finish.
+            in place of SPLIT-MBEANN's; needs ``"openai-es"`` among the algorithms. With its
+            budget known, the baseline need not wait for the MBEANN runs: while they run
+            (``batch_algorithms``, one batch), it runs beside them, its episodes in their
+            device batch (:mod:`mbeann_jax.shared_batch`; each run's results are still those
+            it has alone).
+        es_trials: the baseline's number of trials, when it differs from ``trials`` (for
+            example all 30 trials of a baseline that runs beside the second half of a 30-trial
+            experiment); needs ``es_env_steps``.
+        es_seed: the baseline's first seed, when it differs from ``seed``; needs
+            ``es_env_steps``.
         **overrides: ``Config`` settings applied to every algorithm (``population``,
             ``generations``, ``episode_steps``, ``backend``, ...); None values are ignored.
 
@@ -225,7 +239,17 @@ def experiment(
                 f"({', '.join(names)}) do not include {ES_NAME}"
             )
         es_env_steps = int(es_env_steps)
+    for name, value, minimum in (("es_trials", es_trials, 1), ("es_seed", es_seed, 0)):
+        if value is None:
+            continue
+        integer = isinstance(value, int | np.integer) and not isinstance(value, bool)
+        if not integer or value < minimum:
+            raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        if es_env_steps is None:
+            raise ValueError(f"{name} needs es_env_steps (the baseline's budget given outright)")
     trials, seed = int(trials), int(seed)
+    es_trials = trials if es_trials is None else int(es_trials)
+    es_seed = seed if es_seed is None else int(es_seed)
     mbeann_names = [a for a in names if a != ES_NAME]
     configs: dict[str, Any] = {a: presets.paper(task, a, **overrides) for a in mbeann_names}
     root = Path(out)
@@ -245,7 +269,7 @@ def experiment(
 
     def status_of(a: str) -> str:
         if a == ES_NAME:
-            return openai_es.run_status(root / a, configs[a], trials, seed, es_budget())
+            return openai_es.run_status(root / a, configs[a], es_trials, es_seed, es_budget())
         return run_status(root / a, configs[a], trials, seed)
 
     statuses = {a: status_of(a) for a in names}
@@ -258,6 +282,8 @@ def experiment(
         "seed": seed,
         "overrides": {k: v for k, v in overrides.items() if v is not None},
         **({"es_env_steps": es_env_steps} if es_env_steps is not None else {}),
+        **({"es_trials": es_trials} if es_trials != trials else {}),
+        **({"es_seed": es_seed} if es_seed != seed else {}),
         "status": dict(statuses),
     }
     _write_record(root, record)
@@ -275,7 +301,40 @@ def experiment(
         RunRequest(configs[a], trials, seed, root / a, statuses[a] == STATUS_PARTIAL)
         for a in pending
     ]
-    if requests and batch_algorithms:
+
+    def run_es(evaluator: Any = None) -> str:
+        """Run (or resume) the baseline; returns its action."""
+        resume_es = statuses[ES_NAME] == STATUS_PARTIAL
+        from_checkpoint = resume_es and openai_es.latest_checkpoint(root / ES_NAME) is not None
+        openai_es.run_openai_es(
+            task,
+            configs[ES_NAME],
+            trials=es_trials,
+            seed=es_seed,
+            out=root / ES_NAME,
+            env_step_budget=es_budget(),
+            evaluator=evaluator,
+            verbose=bool(progress),
+            resume=resume_es,
+            checkpoint_every=overrides.get("checkpoint_every"),
+            stop_after=stop_after,
+            time_limit=time_limit,
+        )
+        return "resumed" if from_checkpoint else ("rerun" if resume_es else "ran")
+
+    es_beside = (
+        requests
+        and batch_algorithms
+        and es_env_steps is not None
+        and statuses[ES_NAME] != STATUS_COMPLETE
+        and _one_batch(task, [r.config for r in requests], configs[ES_NAME])
+    )
+    if es_beside:
+        es_action = _run_beside(requests, run_es, configs, task, progress, stop_after, time_limit)
+        for a, r in zip(pending, requests, strict=True):
+            update(a, "resumed" if r.resume else "ran")
+        update(ES_NAME, es_action)
+    elif requests and batch_algorithms:
         run_together(requests, progress=progress, stop_after=stop_after, time_limit=time_limit)
         for a, r in zip(pending, requests, strict=True):
             update(a, "resumed" if r.resume else "ran")
@@ -298,7 +357,7 @@ def experiment(
             )
             update(a, "resumed" if r.resume else "ran")
     mbeann_complete = all(statuses[a] == STATUS_COMPLETE for a in mbeann_names)
-    if ES_NAME in names and statuses[ES_NAME] != STATUS_COMPLETE:
+    if ES_NAME in names and statuses[ES_NAME] != STATUS_COMPLETE and not es_beside:
         if not mbeann_complete:
             # Its env-step budget is SPLIT-MBEANN's whole run: wait until that run is done.
             actions[ES_NAME] = "waiting"
@@ -307,22 +366,7 @@ def experiment(
             # compilation) has no estimate to fit into what is left, so the next call starts it.
             actions[ES_NAME] = "deferred"
         else:
-            resume_es = statuses[ES_NAME] == STATUS_PARTIAL
-            from_checkpoint = resume_es and openai_es.latest_checkpoint(root / ES_NAME) is not None
-            openai_es.run_openai_es(
-                task,
-                configs[ES_NAME],
-                trials=trials,
-                seed=seed,
-                out=root / ES_NAME,
-                env_step_budget=es_budget(),
-                verbose=bool(progress),
-                resume=resume_es,
-                checkpoint_every=overrides.get("checkpoint_every"),
-                stop_after=stop_after,
-                time_limit=time_limit,
-            )
-            update(ES_NAME, "resumed" if from_checkpoint else ("rerun" if resume_es else "ran"))
+            update(ES_NAME, run_es())
     return ExperimentResult(
         out=root,
         task=task,
@@ -332,6 +376,75 @@ def experiment(
         actions=actions,
         status=statuses,
     )
+
+
+def _one_batch(task: str, mbeann_configs: list[Any], es_config: Any) -> bool:
+    """Whether the MBEANN runs and the baseline can share one device batch."""
+    from mbeann_jax.evaluation import batch_key
+
+    es_eval = es_config.evaluator_config()
+    keys = {(batch_key(task, c), c.episode_steps) for c in mbeann_configs}
+    keys.add((batch_key(task, es_eval, es_config.backend), es_config.episode_steps))
+    return len(keys) == 1
+
+
+def _run_beside(
+    requests: list[Any],
+    run_es: Any,
+    configs: dict[str, Any],
+    task: str,
+    progress: bool | None,
+    stop_after: int | None,
+    time_limit: float | None,
+) -> str:
+    """The MBEANN runs (this thread) and the baseline (a thread of its own) in one batch.
+
+    Returns:
+        The baseline's action. A failure of either loop stops the other and is raised here.
+    """
+    from mbeann_jax.evaluation import get_evaluator
+    from mbeann_jax.evolution import run_together
+    from mbeann_jax.shared_batch import SharedBatch, SharedBatchAborted
+
+    first = requests[0].config
+    shared = SharedBatch(get_evaluator(task, first))
+    es_config = configs[ES_NAME]
+    es_eval = es_config.evaluator_config()
+    mbeann_member = shared.member(None)  # run_together gives every episode its input clip
+    es_member = shared.member(float(es_eval.obs_clip) if es_eval.normalize else None)
+    outcome: dict[str, Any] = {}
+
+    def baseline() -> None:
+        try:
+            outcome["action"] = run_es(es_member)
+        except BaseException as e:  # noqa: BLE001 - handed to the main thread below
+            outcome["error"] = e
+            shared.abort(e)
+        finally:
+            es_member.leave()
+
+    thread = threading.Thread(target=baseline, name="openai-es", daemon=True)
+    thread.start()
+    try:
+        run_together(
+            requests,
+            progress=progress,
+            stop_after=stop_after,
+            time_limit=time_limit,
+            evaluator=mbeann_member,
+        )
+    except SharedBatchAborted:
+        thread.join()
+        raise outcome.get("error") or RuntimeError("the OpenAI-ES baseline failed") from None
+    except BaseException as e:
+        shared.abort(e)
+        raise
+    finally:
+        mbeann_member.leave()
+        thread.join()
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["action"]
 
 
 def _write_record(root: Path, record: dict[str, Any]) -> None:

@@ -106,6 +106,16 @@ def test_run_resume_evaluate_on_the_toy_task(tmp_path, capsys):
             + ["--es-env-steps", "0"],
             "es_env_steps must be an integer >= 1",
         ),
+        (
+            ["experiment", "--task", "PointReach-v0", "--algorithms", "openai-es"]
+            + ["--es-trials", "3"],
+            "es_trials needs es_env_steps",
+        ),
+        (
+            ["experiment", "--task", "PointReach-v0", "--algorithms", "openai-es"]
+            + ["--es-env-steps", "240", "--es-trials", "0"],
+            "es_trials must be an integer >= 1",
+        ),
     ],
 )
 def test_bad_input_exits_with_a_clear_message(argv, message, capsys):

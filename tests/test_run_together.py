@@ -179,6 +179,75 @@ def test_experiment_es_alone_at_a_given_budget_equals_the_es_of_the_full_experim
         )
 
 
+def test_experiment_es_with_a_given_budget_runs_beside_the_mbeann_runs(tmp_path, monkeypatch):
+    """With es_env_steps the baseline joins the MBEANN runs' device batch (its own trials and
+    seed allowed), and every run still equals the one it has alone."""
+    from mbeann_jax import shared_batch
+    from mbeann_jax.experiment import experiment
+
+    settings = dict(population=6, generations=2, episode_steps=20, chunk_steps=10)
+    rounds = []
+    real = shared_batch.SharedBatch._run
+
+    def spy(self, population, arrays, steps):
+        rounds.append(len(arrays[2]))
+        return real(self, population, arrays, steps)
+
+    monkeypatch.setattr(shared_batch.SharedBatch, "_run", spy)
+    beside = experiment(
+        "PointReach-v0",
+        ["split-mbeann", "openai-es"],
+        trials=1,
+        seed=1,
+        out=tmp_path / "beside",
+        es_env_steps=240,
+        es_trials=2,
+        es_seed=0,
+        **settings,
+    )
+    assert beside.actions == {"split-mbeann": "ran", "openai-es": "ran"} and beside.complete
+    # Each generation one batch: SPLIT-MBEANN's 6 episodes and ES's 2 trials x 7.
+    assert rounds == [20, 20]
+    record = json.loads((tmp_path / "beside" / "experiment.json").read_text())
+    assert (record["es_env_steps"], record["es_trials"], record["es_seed"]) == (240, 2, 0)
+
+    monkeypatch.setattr(shared_batch.SharedBatch, "_run", real)
+    split_alone = experiment(
+        "PointReach-v0", "split-mbeann", trials=1, seed=1, out=tmp_path / "split", **settings
+    )
+    es_alone = experiment(
+        "PointReach-v0", "openai-es", trials=2, out=tmp_path / "es", es_env_steps=240, **settings
+    )
+    assert split_alone.complete and es_alone.complete
+    for name, alone in (("split-mbeann", "split"), ("openai-es", "es")):
+        rows = _csv(tmp_path / "beside" / name / "history.csv")
+        assert rows == _csv(tmp_path / alone / name / "history.csv") and rows
+        for k in range(2 if name == "openai-es" else 1):
+            a = json.loads(
+                (tmp_path / "beside" / name / "champions" / f"trial{k:02d}_best.json").read_text()
+            )
+            b = json.loads(
+                (tmp_path / alone / name / "champions" / f"trial{k:02d}_best.json").read_text()
+            )
+            assert a == b
+    again = experiment(
+        "PointReach-v0",
+        ["split-mbeann", "openai-es"],
+        trials=1,
+        seed=1,
+        out=tmp_path / "beside",
+        es_env_steps=240,
+        es_trials=2,
+        es_seed=0,
+        **settings,
+    )
+    assert again.actions == {"split-mbeann": "skipped", "openai-es": "skipped"}
+    with pytest.raises(ValueError, match="es_trials needs es_env_steps"):
+        experiment("PointReach-v0", ["split-mbeann", "openai-es"], out=tmp_path / "x", es_trials=2)
+    with pytest.raises(ValueError, match="es_seed must be an integer >= 0"):
+        experiment("PointReach-v0", "openai-es", out=tmp_path / "x", es_env_steps=240, es_seed=-1)
+
+
 @pytest.mark.parametrize("bad", [0, -5, 2.5, True, "240"])
 def test_experiment_es_env_steps_must_be_a_positive_integer(tmp_path, bad):
     from mbeann_jax.experiment import experiment
