@@ -194,10 +194,11 @@ def experiment(
         time_limit: seconds this call may run: it stops cleanly with a checkpoint before a
             generation that would end past it (see :func:`mbeann_jax.evolution.run`); the
             next call resumes. With ``batch_algorithms=False`` each algorithm gets what the
-            earlier ones left. A call either advances the MBEANN runs or OpenAI-ES: when it
-            advanced an MBEANN run, OpenAI-ES is ``"deferred"`` to the next call, which gives
-            it the whole limit (its first generation compiles, and nothing tells in advance
-            how long that takes).
+            earlier ones left. Without ``es_env_steps`` a call either advances the MBEANN
+            runs or OpenAI-ES: when it advanced an MBEANN run, OpenAI-ES is ``"deferred"`` to
+            the next call, which gives it the whole limit (its first generation compiles, and
+            nothing tells in advance how long that takes). With it, the baseline runs beside
+            the MBEANN runs under the same limit, each loop stopping on its own.
         es_env_steps: the OpenAI-ES baseline's env-step budget per trial (an integer >= 1),
             in place of SPLIT-MBEANN's; needs ``"openai-es"`` among the algorithms. With its
             budget known, the baseline need not wait for the MBEANN runs: while they run
