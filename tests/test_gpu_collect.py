@@ -124,3 +124,57 @@ def test_a_truncated_archive_is_refused_and_the_old_state_kept(tmp_path):
     assert "unreadable" in result.stderr
     assert (work / "gpu_runs" / f"{NAME}.tar.gz").read_bytes() == kept
     assert not list((work / "gpu_runs").glob(f"{NAME}.tar.gz.part*"))
+
+
+RECORD = SCRIPT.parent / "gpu_record.sh"
+
+
+def _run_archive(gpu_runs: Path, status: str) -> None:
+    """A run archive as gpu_experiment.sh packs it: experiment.json, a run, its checkpoints."""
+    src = gpu_runs.parent / "src" / NAME
+    (src / "mbeann" / "checkpoints" / "5").mkdir(parents=True)
+    (src / "mbeann" / "checkpoints" / "5" / "state").write_text("x" * 1000)
+    (src / "mbeann" / "history.csv").write_text("generation,trial\n0,0\n")
+    (src / "experiment.json").write_text(f'{{"status": {{"mbeann": "{status}"}}}}')
+    with tarfile.open(gpu_runs / f"{NAME}.tar.gz", "w:gz") as tar:
+        tar.add(src, arcname=NAME)
+    (gpu_runs / f"{NAME}.calls.log").write_text("call 1\n")
+    (gpu_runs / f"{NAME}.xla.tar.gz").write_bytes(b"cache")
+
+
+def _record(workdir: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", str(RECORD), NAME, "gpu_x"], cwd=workdir, capture_output=True, text=True
+    )
+
+
+def test_record_replaces_a_complete_runs_archive(tmp_path):
+    work = tmp_path / "work"
+    (work / "gpu_runs").mkdir(parents=True)
+    _run_archive(work / "gpu_runs", "complete")
+    done = _record(work)
+    assert done.returncode == 0, done.stderr
+    record = work / "docs" / "results" / "gpu_x" / "record" / NAME
+    assert (record / "mbeann" / "history.csv").read_text().startswith("generation")
+    assert (record / "experiment.json").exists() and not list(record.rglob("checkpoints"))
+    assert (work / "docs" / "results" / "gpu_x" / "device_calls.log").read_text() == "call 1\n"
+    assert sorted(p.name for p in (work / "gpu_runs").iterdir()) == []
+    again = _record(work)  # nothing left to record
+    assert again.returncode == 1 and "holds no archive" in again.stderr
+
+
+def test_record_refuses_a_run_in_progress_and_an_uncommitted_archive(tmp_path):
+    work = tmp_path / "work"
+    (work / "gpu_runs").mkdir(parents=True)
+    _run_archive(work / "gpu_runs", "partial")
+    before = sorted(p.name for p in (work / "gpu_runs").iterdir())
+    refused = _record(work)
+    assert refused.returncode == 1 and "not complete" in refused.stderr
+    assert sorted(p.name for p in (work / "gpu_runs").iterdir()) == before
+    assert not (work / "docs" / "results" / "gpu_x" / "record").exists()
+
+    git = dict(cwd=work, check=True, capture_output=True)
+    subprocess.run(["git", "init", "-q"], **git)
+    refused = _record(work)  # in a checkout, the archive is not committed yet
+    assert refused.returncode == 1 and "commit it first" in refused.stderr
+    assert sorted(p.name for p in (work / "gpu_runs").iterdir()) == before
