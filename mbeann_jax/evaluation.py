@@ -133,6 +133,18 @@ class EvalResult:
         """Total environment steps of the batch."""
         return int(np.sum(self.lengths))
 
+    def episodes(self, sl: slice) -> EvalResult:
+        """The result of the episodes ``sl`` of the batch (the batch's timings kept).
+
+        Args:
+            sl: a slice of the batch.
+
+        Returns:
+            A result whose per-episode arrays are cut to ``sl``.
+        """
+        per_episode = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
+        return dataclasses.replace(self, **{f: getattr(self, f)[sl] for f in per_episode})
+
 
 class Evaluator(Protocol):
     """What the run loop needs from a backend (see the module docstring)."""

@@ -422,14 +422,6 @@ def finish_generation(
     return rows
 
 
-_RESULT_ARRAYS = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
-
-
-def _result_slice(result: EvalResult, sl: slice) -> EvalResult:
-    """The per-episode arrays of ``result`` restricted to ``sl`` (timings kept)."""
-    return dataclasses.replace(result, **{f: getattr(result, f)[sl] for f in _RESULT_ARRAYS})
-
-
 def run_generations_together(
     states: Sequence[RunState], evaluator: Evaluator
 ) -> tuple[list[list[dict[str, Any]]], EvalResult]:
@@ -471,7 +463,7 @@ def run_generations_together(
     all_rows, start = [], 0
     for s, i in zip(states, inputs, strict=True):
         sl = slice(start, start + len(i))
-        all_rows.append(finish_generation(s, i, _result_slice(result, sl), population.capacity))
+        all_rows.append(finish_generation(s, i, result.episodes(sl), population.capacity))
         start += len(i)
     total = time.perf_counter() - t_start
     transfer = result.transfer_seconds + bridge_seconds
@@ -1046,7 +1038,9 @@ def run_together(
         _check_run_args(r.config, r.trials, r.seed, r.out, r.resume)
         key = (batch_key(r.config.task, r.config), r.config.episode_steps)
         if key not in evaluators:
-            evaluators[key] = evaluator or get_evaluator(r.config.task, r.config)
+            evaluators[key] = (
+                evaluator if evaluator is not None else get_evaluator(r.config.task, r.config)
+            )
     if evaluator is not None and len(evaluators) > 1:
         raise ValueError(
             "run_together's evaluator serves one batch, but these runs differ in task, backend, "

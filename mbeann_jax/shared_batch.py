@@ -28,8 +28,6 @@ import numpy as np
 
 from mbeann_jax.phenotype import Population
 
-_RESULT_ARRAYS = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
-
 
 class SharedBatchAborted(RuntimeError):
     """Raised in a member's ``evaluate`` once another member of the batch has failed."""
@@ -200,9 +198,7 @@ class SharedBatch:
         for c in calls:
             sl = slice(start, start + len(c.arrays[2]))
             start = sl.stop
-            out.append(
-                dataclasses.replace(result, **{f: getattr(result, f)[sl] for f in _RESULT_ARRAYS})
-            )
+            out.append(result.episodes(sl))
         return out
 
 

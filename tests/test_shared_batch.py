@@ -2,27 +2,16 @@
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 
 import numpy as np
 import pytest
 
+from mbeann_jax.evaluation import EvalResult
 from mbeann_jax.genome import Genome
 from mbeann_jax.mutation import MutationConfig, add_node
 from mbeann_jax.phenotype import compile_population
 from mbeann_jax.shared_batch import SharedBatch, SharedBatchAborted, pad_population
-
-
-@dataclasses.dataclass
-class _Result:
-    returns: np.ndarray
-    lengths: np.ndarray
-    diverged: np.ndarray
-    obs_sum: np.ndarray
-    obs_sumsq: np.ndarray
-    obs_count: np.ndarray
-    eval_seconds: float = 0.0
 
 
 class _FakeEvaluator:
@@ -39,7 +28,7 @@ class _FakeEvaluator:
         ret = w + seeds.astype(np.float64) + 1000 * np.minimum(input_clip, 99) + mean.sum(1)
         b = len(seeds)
         z = np.zeros((b, 3))
-        return _Result(ret, np.full(b, max_steps), np.zeros(b, bool), z, z, record.astype(float))
+        return EvalResult(ret, np.full(b, max_steps), np.zeros(b, bool), z, z, record.astype(float))
 
 
 def _population(n, capacity=None, grow=0, seed=0):
