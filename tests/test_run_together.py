@@ -248,6 +248,29 @@ def test_experiment_es_with_a_given_budget_runs_beside_the_mbeann_runs(tmp_path,
         experiment("PointReach-v0", "openai-es", out=tmp_path / "x", es_env_steps=240, es_seed=-1)
 
 
+def test_a_failing_baseline_beside_the_mbeann_runs_stops_them_with_its_error(tmp_path, monkeypatch):
+    from mbeann_jax import openai_es
+    from mbeann_jax.experiment import experiment
+
+    def failing(*args, evaluator=None, **kwargs):
+        raise OSError("disk full while writing the baseline's files")
+
+    monkeypatch.setattr(openai_es, "run_openai_es", failing)
+    settings = dict(population=6, generations=2, episode_steps=20, chunk_steps=10)
+    with pytest.raises(OSError, match="disk full"):
+        experiment(
+            "PointReach-v0",
+            ["split-mbeann", "openai-es"],
+            trials=1,
+            out=tmp_path,
+            es_env_steps=240,
+            **settings,
+        )
+    # SPLIT-MBEANN's loop was stopped at its first evaluation, before writing a generation.
+    history = tmp_path / "split-mbeann" / "history.csv"
+    assert not history.exists() or _csv(history) == []
+
+
 @pytest.mark.parametrize("bad", [0, -5, 2.5, True, "240"])
 def test_experiment_es_env_steps_must_be_a_positive_integer(tmp_path, bad):
     from mbeann_jax.experiment import experiment
