@@ -69,6 +69,16 @@ interact, and every device's batch is padded to a multiple of :data:`LANE_MULTIP
 so that no episode lands in the scalar remainder of an element-wise kernel (which XLA:CPU
 rounds differently from the vector body): the batch size and the device count then do not
 change an episode either (tested on the toy task with 1 and 4 devices).
+
+That last guarantee holds for the toy task, not for the MuJoCo tasks: there XLA's float32
+kernels round an episode's physics differently depending on its position in the batch and on
+the batch's size (``benchmarks/batch_invariance.py``, on a CPU, 2026-12-16: ten HalfCheetah-v5
+episodes of 20 steps returned up to 0.008 differently when four other episodes came first in
+a batch of the same padded size, and up to 0.003 in a batch padded to 32 rather than 16). The
+chaotic dynamics amplify such differences over 1000 steps. So on MJX a run's trials in a
+shared or larger batch take other paths than alone, equally valid ones (each still draws
+exactly its own random numbers), and are not its bitwise copy. The native backend (float64,
+one episode at a time) is bitwise the same in any batch.
 """
 
 from __future__ import annotations

@@ -427,10 +427,12 @@ def run_generations_together(
 ) -> tuple[list[list[dict[str, Any]]], EvalResult]:
     """One generation of several runs, evaluated in a single batched evaluator call.
 
-    Each run draws from its own generators exactly as it would alone, and the evaluator's
-    results do not depend on which other episodes share the batch (padding-invariant network,
-    batches padded to whole lanes), so every run's history equals the one it has alone. This
-    is how :func:`run_together` puts several algorithms of one task on the device at once.
+    Each run draws from its own generators exactly as it would alone, and the network is
+    padding-invariant, so every run's history equals the one it has alone wherever the
+    evaluator's results do not depend on the other episodes of the batch: bitwise on the
+    native backend and the toy task; with MJX on the MuJoCo tasks, to float32 rounding only
+    (:mod:`mbeann_jax.evaluation`). This is how :func:`run_together` puts several algorithms
+    of one task on the device at once.
 
     Args:
         states: run states sharing one task, evaluator and ``episode_steps`` (each is modified
@@ -1000,10 +1002,12 @@ def run_together(
     ``trials * population``. A larger batch is what the GPU needs to approach its throughput
     ceiling (``benchmarks/env_throughput.py``).
 
-    Every run's history, champions and checkpoints are exactly those that :func:`run` gives it
-    alone: its host randomness is its own and the evaluator's results do not depend on the
-    other episodes in the batch. Runs may be at different generations (one resumed from a later
-    checkpoint) and may have different generation counts; a finished run drops out.
+    Every run's history, champions and checkpoints are those that :func:`run` gives it alone:
+    its host randomness is its own, and its episodes are bitwise the same in any batch on the
+    native backend and the toy task (with MJX on the MuJoCo tasks, to float32 rounding, which
+    the dynamics amplify: :mod:`mbeann_jax.evaluation`). Runs may be at different generations
+    (one resumed from a later checkpoint) and may have different generation counts; a finished
+    run drops out.
 
     Args:
         requests: the runs (distinct ``out`` directories).

@@ -19,8 +19,11 @@ An experiment can span several calls (a job killed by a time limit, or ``stop_af
 The MBEANN algorithms advance in lockstep (``batch_algorithms=True``,
 :func:`mbeann_jax.evolution.run_together`): each generation, the algorithms that share an
 evaluator (with the paper's presets IN-MBEANN, SPLIT-MBEANN and SPLIT-MBEANN-2; MBEANN has no
-input clip and gets its own batch) are evaluated in one device batch. Every run's results are
-exactly those it has alone; only the device batches are larger, which is what a GPU needs.
+input clip and gets its own batch) are evaluated in one device batch. Every run draws exactly
+the random numbers it draws alone, and its results are bitwise those it has alone on the native
+backend and the toy task; with MJX on the MuJoCo tasks they agree only to float32 rounding,
+which the dynamics amplify (:mod:`mbeann_jax.evaluation`). The device batches are larger,
+which is what a GPU needs.
 
 ``out/experiment.json`` records the request and each algorithm's status. The figures and tests
 are left to :func:`mbeann_jax.report.report` (``report(out, out / "report")``).
@@ -203,8 +206,8 @@ def experiment(
             in place of SPLIT-MBEANN's; needs ``"openai-es"`` among the algorithms. With its
             budget known, the baseline need not wait for the MBEANN runs: while they run
             (``batch_algorithms``, one batch), it runs beside them, its episodes in their
-            device batch (:mod:`mbeann_jax.shared_batch`; each run's results are still those
-            it has alone).
+            device batch (:mod:`mbeann_jax.shared_batch`; each run's results are those it has
+            alone, to the rounding that a batch changes on MJX).
         es_trials: the baseline's number of trials, when it differs from ``trials`` (for
             example all 30 trials of a baseline that runs beside the second half of a 30-trial
             experiment); needs ``es_env_steps``.

@@ -9,13 +9,14 @@ and one evaluation of all their episodes serves them all. A GPU is far from its 
 ceiling at a few thousand episodes (``benchmarks/results/env_throughput_gpu.md``), so adding the
 baseline's episodes to the MBEANN batch costs much less than evaluating them on their own.
 
-Each member gets exactly what the evaluator gives it alone: the evaluator's results do not
-depend on the other episodes of a batch (the property :func:`~mbeann_jax.evolution.
-run_together` rests on), networks are zero-padded to the largest capacity of the round (the
+Each member gets what the evaluator gives it alone, as :func:`~mbeann_jax.evolution.
+run_together`'s runs do: networks are zero-padded to the largest capacity of the round (the
 compiled network is padding-invariant), and an episode that a member sends without an input
-clip gets the clip its own evaluator would have given it. A member that finishes (or stops for
-its time limit) leaves, and the others go on without it; one that fails aborts the batch, so
-the others stop with an error instead of waiting for it forever.
+clip gets the clip its own evaluator would have given it. That is bitwise on the native
+backend and the toy task; with MJX on the MuJoCo tasks, a batch's size and an episode's place
+in it change the float32 rounding (:mod:`mbeann_jax.evaluation`). A member that finishes (or
+stops for its time limit) leaves, and the others go on without it; one that fails aborts the
+batch, so the others stop with an error instead of waiting for it forever.
 """
 
 from __future__ import annotations

@@ -181,7 +181,7 @@ def test_experiment_es_alone_at_a_given_budget_equals_the_es_of_the_full_experim
 
 def test_experiment_es_with_a_given_budget_runs_beside_the_mbeann_runs(tmp_path, monkeypatch):
     """With es_env_steps the baseline joins the MBEANN runs' device batch (its own trials and
-    seed allowed), and every run still equals the one it has alone."""
+    seed allowed), and on the toy task every run still equals, bitwise, the one it has alone."""
     from mbeann_jax import shared_batch
     from mbeann_jax.experiment import experiment
 

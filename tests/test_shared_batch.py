@@ -122,3 +122,24 @@ def test_a_failing_member_stops_the_others_instead_of_leaving_them_waiting():
     assert "one max_steps" in messages["ValueError"]
     assert "another loop of the shared device batch failed" in messages["SharedBatchAborted"]
     assert isinstance(errors["a"], SharedBatchAborted | ValueError)
+
+
+def test_batch_invariance_benchmark_finds_the_toy_task_invariant():
+    """``benchmarks/batch_invariance.py`` at tiny size: on the toy task, other episodes before or
+    after, in the same or a larger padded batch, change no return (the MuJoCo tasks' figures
+    are in ``benchmarks/results/batch_invariance_cpu.md``)."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks"))
+    import batch_invariance
+
+    rows = batch_invariance.measure("PointReach-v0", 5, [4, 16])
+    assert [(r["others"], r["placement"]) for r in rows] == [
+        (4, "after"),
+        (4, "before"),
+        (16, "after"),
+        (16, "before"),
+    ]
+    assert {r["padded_batch"] for r in rows} == {16, 32}
+    assert all(r["max_abs_diff"] == 0.0 and r["max_abs_return"] > 0 for r in rows)
