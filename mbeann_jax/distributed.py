@@ -11,9 +11,10 @@ The partition rule (:func:`trial_share`): with K trials and P processes, process
 contiguous block of global trials ``[start_p, start_p + n_p)`` where the first ``K mod P``
 processes get ``ceil(K / P)`` trials and the others ``floor(K / P)``. It runs them as
 ``run(config, trials=n_p, seed=seed + start_p, out=OUT/process{p})``, so its local trial j is
-global trial ``start_p + j`` with seed ``seed + start_p + j``: bitwise the same as trial
-``start_p + j`` of a one-process K-trial run. (Contiguous blocks rather than ``p::P``
-strides, because a run's trial seeds are consecutive; the balance is the same.)
+global trial ``start_p + j`` with seed ``seed + start_p + j``: the same as trial ``start_p + j``
+of a one-process K-trial run (bitwise where batches do not change the evaluator's rounding: the
+native backend and the toy task; see :mod:`mbeann_jax.evaluation`). (Contiguous blocks rather
+than ``p::P`` strides, because a run's trial seeds are consecutive; the balance is the same.)
 
 One command per host (``docs/scaling.md``)::
 
