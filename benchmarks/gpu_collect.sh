@@ -16,12 +16,10 @@ set -euo pipefail
 name=${1:?usage: gpu_collect.sh NAME FILES_AT}
 src=${2:?usage: gpu_collect.sh NAME FILES_AT}
 dst=gpu_runs
+. "$(dirname "$0")/gpu_archive.sh" || exit 1
 [ -d "$src" ] || { echo "gpu_collect.sh: no folder $src" >&2; exit 1; }
-if [ -f "$src/$name.tar.gz" ]; then
-  pieces=("$src/$name.tar.gz")
-elif compgen -G "$src/$name.tar.gz.part*" >/dev/null; then
-  pieces=("$src/$name.tar.gz.part"*)
-else
+mapfile -t pieces < <(archive_pieces "$src" "$name")
+if [ "${#pieces[@]}" -eq 0 ]; then
   echo "gpu_collect.sh: $src holds no archive of $name (the call packed nothing: see its log)" >&2
   exit 1
 fi

@@ -35,12 +35,15 @@ grace=${MBEANN_GRACE:-15}
 . "${MBEANN_SETUP:-benchmarks/gpu_setup.sh}" > /tmp/gpu_setup.log 2>&1 || { cat /tmp/gpu_setup.log; exit 1; }
 export PYTHONUNBUFFERED=1 MBEANN_JAX_CACHE_DIR=/tmp/xla
 mkdir -p runs /tmp/xla
-restore() {  # restore ARCHIVE DIR REPLACED: from ARCHIVE or its .partNN pieces, when there
-  if [ -f "$1" ]; then rm -rf "$3" && tar -xzf "$1" -C "$2"
-  elif compgen -G "$1.part*" >/dev/null; then rm -rf "$3" && cat "$1".part* | tar -xzf - -C "$2"; fi
+. benchmarks/gpu_archive.sh || exit 1
+restore() {  # restore NAME DIR REPLACED: from gpu_runs/NAME.tar.gz or its pieces, when there
+  local pieces
+  mapfile -t pieces < <(archive_pieces gpu_runs "$1")
+  [ "${#pieces[@]}" -eq 0 ] && return 0
+  rm -rf "$3" && cat "${pieces[@]}" | tar -xzf - -C "$2"
 }
-restore "gpu_runs/$name.tar.gz" runs "runs/$name" || { echo "restore of gpu_runs/$name failed" >&2; exit 1; }
-restore "gpu_runs/$name.xla.tar.gz" /tmp /tmp/xla
+restore "$name" runs "runs/$name" || { echo "restore of gpu_runs/$name failed" >&2; exit 1; }
+restore "$name.xla" /tmp /tmp/xla
 log="$OUT/$name.log"
 { date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; grep -v '^WARNING\|^Failed to import' /tmp/gpu_setup.log; } 2>&1 | tee "$log"
 echo "mbeann-jax experiment --out runs/$name --time-limit $limit $*" | tee -a "$log"

@@ -18,11 +18,9 @@ name=${1:?usage: gpu_record.sh NAME DIR}
 dir=${2:?usage: gpu_record.sh NAME DIR}
 runs=gpu_runs
 dest=docs/results/$dir
-if [ -f "$runs/$name.tar.gz" ]; then
-  pieces=("$runs/$name.tar.gz")
-elif compgen -G "$runs/$name.tar.gz.part*" >/dev/null; then
-  pieces=("$runs/$name.tar.gz.part"*)
-else
+. "$(dirname "$0")/gpu_archive.sh" || exit 1
+mapfile -t pieces < <(archive_pieces "$runs" "$name")
+if [ "${#pieces[@]}" -eq 0 ]; then
   echo "gpu_record.sh: $runs holds no archive of $name" >&2
   exit 1
 fi

@@ -35,7 +35,8 @@ def _workdir(tmp_path: Path, hang: bool) -> tuple[Path, dict[str, str]]:
     """A checkout with the script, a stub ``python`` first on PATH and an empty ``$OUT``."""
     work = tmp_path / "work"
     (work / "benchmarks").mkdir(parents=True)
-    (work / "benchmarks" / "gpu_experiment.sh").write_bytes(SCRIPT.read_bytes())
+    for script in ("gpu_experiment.sh", "gpu_archive.sh"):
+        (work / "benchmarks" / script).write_bytes((SCRIPT.parent / script).read_bytes())
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     stub = bin_dir / "python"

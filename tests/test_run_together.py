@@ -194,17 +194,21 @@ def test_experiment_es_with_a_given_budget_runs_beside_the_mbeann_runs(tmp_path,
         return real(self, population, arrays, steps)
 
     monkeypatch.setattr(shared_batch.SharedBatch, "_run", spy)
-    beside = experiment(
-        "PointReach-v0",
-        ["split-mbeann", "openai-es"],
-        trials=1,
-        seed=1,
-        out=tmp_path / "beside",
-        es_env_steps=240,
-        es_trials=2,
-        es_seed=0,
-        **settings,
-    )
+
+    def run_beside():
+        return experiment(
+            "PointReach-v0",
+            ["split-mbeann", "openai-es"],
+            trials=1,
+            seed=1,
+            out=tmp_path / "beside",
+            es_env_steps=240,
+            es_trials=2,
+            es_seed=0,
+            **settings,
+        )
+
+    beside = run_beside()
     assert beside.actions == {"split-mbeann": "ran", "openai-es": "ran"} and beside.complete
     # Each generation one batch: SPLIT-MBEANN's 6 episodes and ES's 2 trials x 7.
     assert rounds == [20, 20]
@@ -230,17 +234,7 @@ def test_experiment_es_with_a_given_budget_runs_beside_the_mbeann_runs(tmp_path,
                 (tmp_path / alone / name / "champions" / f"trial{k:02d}_best.json").read_text()
             )
             assert a == b
-    again = experiment(
-        "PointReach-v0",
-        ["split-mbeann", "openai-es"],
-        trials=1,
-        seed=1,
-        out=tmp_path / "beside",
-        es_env_steps=240,
-        es_trials=2,
-        es_seed=0,
-        **settings,
-    )
+    again = run_beside()
     assert again.actions == {"split-mbeann": "skipped", "openai-es": "skipped"}
     with pytest.raises(ValueError, match="es_trials needs es_env_steps"):
         experiment("PointReach-v0", ["split-mbeann", "openai-es"], out=tmp_path / "x", es_trials=2)
