@@ -215,6 +215,8 @@ def experiment(
             ``es_env_steps``.
         **overrides: ``Config`` settings applied to every algorithm (``population``,
             ``generations``, ``episode_steps``, ``backend``, ...); None values are ignored.
+            The baseline takes from them what applies to it (its evaluator's settings,
+            ``checkpoint_every`` and ``keep_checkpoints``).
 
     Returns:
         An :class:`ExperimentResult`.
@@ -321,6 +323,7 @@ def experiment(
             verbose=bool(progress),
             resume=resume_es,
             checkpoint_every=overrides.get("checkpoint_every"),
+            keep_checkpoints=overrides.get("keep_checkpoints"),
             stop_after=stop_after,
             time_limit=time_limit,
         )

@@ -1215,6 +1215,7 @@ def run_openai_es(
     checkpoint_every: int | None = None,
     stop_after: int | None = None,
     time_limit: float | None = None,
+    keep_checkpoints: int | None = None,
 ) -> ESHistory:
     """Run K independent OpenAI-ES trials batched on the device; optionally write a run dir.
 
@@ -1228,7 +1229,7 @@ def run_openai_es(
     non-diverged episodes.
 
     Checkpoints: with ``out``, the whole loop state is saved to ``out/checkpoints/`` (orbax,
-    :mod:`mbeann_jax.checkpoint`, the newest :data:`KEEP_CHECKPOINTS` kept) after every
+    :mod:`mbeann_jax.checkpoint`, the newest ``keep_checkpoints`` kept) after every
     ``checkpoint_every``-th generation and after the last one. Step ``g`` holds what generation
     ``g`` needs: the ES state of every trial (parameters, optax Adam state, ``tell`` counter),
     the JAX keys, every trial's numpy generator state, the normalizer sums, the generation
@@ -1268,14 +1269,17 @@ def run_openai_es(
         past it (judged by the previous generation's duration; the first always runs) with a
         checkpoint when ``out`` is given, so a job under a wall-clock limit ends cleanly and
         ``resume=True`` continues it, as :func:`mbeann_jax.evolution.run` does.
+      keep_checkpoints: how many of the newest checkpoints to keep (an integer >= 1); None is
+        :data:`KEEP_CHECKPOINTS`. Not part of the run's identity: a resumed run may change it.
 
     Returns:
       The :class:`ESHistory` (all rows, those before a resume included).
 
     Raises:
       ValueError: on a task mismatch, trials < 1, a budget < 1, bad ``checkpoint_every`` /
-        ``stop_after`` / ``time_limit``, ``resume`` without ``out``, or, when resuming, a
-        ``config.json`` of another run (the message names every differing setting).
+        ``stop_after`` / ``time_limit`` / ``keep_checkpoints``, ``resume`` without ``out``,
+        or, when resuming, a ``config.json`` of another run (the message names every
+        differing setting).
       mbeann_jax.checkpoint.CheckpointError: when resuming from a damaged checkpoint, a
         checkpoint directory without a complete step, or a checkpoint of another run.
 
@@ -1302,6 +1306,8 @@ def run_openai_es(
         raise ValueError(f"env_step_budget must be >= 1, got {env_step_budget!r}")
     _check_count("checkpoint_every", checkpoint_every, 0)
     _check_count("stop_after", stop_after, 1)
+    _check_count("keep_checkpoints", keep_checkpoints, 1)
+    keep = KEEP_CHECKPOINTS if keep_checkpoints is None else int(keep_checkpoints)
     ckpt.check_time_limit(time_limit)
     if resume and out is None:
         raise ValueError("resume=True needs the run directory `out`")
@@ -1393,7 +1399,7 @@ def run_openai_es(
 
     def save_checkpoint() -> None:
         arrays, ck_meta = _loop_to_checkpoint(loop, identity)
-        ckpt.save_checkpoint(checkpoints, loop.generation, arrays, ck_meta, KEEP_CHECKPOINTS)
+        ckpt.save_checkpoint(checkpoints, loop.generation, arrays, ck_meta, keep)
 
     def on_schedule() -> bool:  # the generations after which the loop checkpoints anyway
         return every > 0 and loop.generation % every == 0

@@ -367,7 +367,10 @@ def test_budget_run_resumes_its_env_step_counters(toy_run, tmp_path):
     args = dict(trials=2, seed=5, out=out, env_step_budget=budget, checkpoint_every=2)
     oe.run_openai_es(TASK, config, stop_after=3, **args)
     assert oe.run_status(out, config, 2, 5, env_step_budget=budget) == "partial"
-    resumed = oe.run_openai_es(TASK, config, resume=True, **args)
+    assert len(list((out / "checkpoints").iterdir())) == 1  # step 2 (none at stop_after)
+    # keep_checkpoints is no part of the run's identity: the resumed call keeps just the newest.
+    resumed = oe.run_openai_es(TASK, config, resume=True, keep_checkpoints=1, **args)
+    assert [p.name for p in (out / "checkpoints").iterdir()] == [str(max(last) + 1)]
     want = [r for r in full.rows if r["generation"] <= last[r["trial"]]]
     drop = set(TIMING_COLUMNS)
     assert [{k: v for k, v in r.items() if k not in drop} for r in resumed.rows] == [
@@ -449,6 +452,8 @@ def test_checkpoint_arguments_are_checked():
         oe.run_openai_es(TASK, oe.preset(TASK), checkpoint_every=-1)
     with pytest.raises(ValueError, match="stop_after"):
         oe.run_openai_es(TASK, oe.preset(TASK), stop_after=0)
+    with pytest.raises(ValueError, match="keep_checkpoints must be an integer >= 1"):
+        oe.run_openai_es(TASK, oe.preset(TASK), keep_checkpoints=0)
 
 
 def test_config_and_preset_validation():

@@ -205,11 +205,16 @@ def test_experiment_es_with_a_given_budget_runs_beside_the_mbeann_runs(tmp_path,
             es_env_steps=240,
             es_trials=2,
             es_seed=0,
+            checkpoint_every=1,
+            keep_checkpoints=1,
             **settings,
         )
 
     beside = run_beside()
     assert beside.actions == {"split-mbeann": "ran", "openai-es": "ran"} and beside.complete
+    # Checkpointing every generation and keeping one: so for both (the baseline takes it too).
+    for name in ("split-mbeann", "openai-es"):
+        assert [p.name for p in (tmp_path / "beside" / name / "checkpoints").iterdir()] == ["2"]
     # Each generation one batch: SPLIT-MBEANN's 6 episodes and ES's 2 trials x 7.
     assert rounds == [20, 20]
     record = json.loads((tmp_path / "beside" / "experiment.json").read_text())
