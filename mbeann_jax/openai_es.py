@@ -100,6 +100,7 @@ import json
 import math
 import platform
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -1198,6 +1199,39 @@ def _check_count(name: str, value: Any, minimum: int) -> None:
         raise ValueError(f"{name} must be an integer >= {minimum} or None, got {value!r}")
 
 
+VERBOSE_TRIAL_LINES = 4
+"""Up to this many trials, ``verbose`` prints a line per trial; beyond, one per generation."""
+
+
+def _print_generation(generation: int, rows: list[dict[str, Any]], trials: int) -> None:
+    """``verbose`` progress of one generation: a line per trial for a few, else a summary.
+
+    30 trials of a line each per generation would bury everything else in a long run's log
+    (the baseline beside the MBEANN runs shares their output).
+    """
+    if not rows:
+        return
+    if len(rows) <= VERBOSE_TRIAL_LINES:
+        for row in rows:
+            print(
+                f"gen {generation:4d} trial {row['trial']:2d} best {row['best']:10.2f} "
+                f"mean {row['mean']:10.2f} center {row['center']:10.2f} "
+                f"env_steps {row['env_steps_total']}"
+            )
+        return
+    best = np.array([r["best"] for r in rows], dtype=float)
+    center = np.array([r["center"] for r in rows], dtype=float)
+    best_ever = np.array([r["best_ever"] for r in rows], dtype=float)
+    with warnings.catch_warnings():  # an all-NaN column (no centre evaluated) prints nan
+        warnings.simplefilter("ignore", RuntimeWarning)
+        print(
+            f"gen {generation:4d} {len(rows)} of {trials} trials: best {np.nanmax(best):10.2f} "
+            f"(trials' mean {np.nanmean(best):.2f}) center mean {np.nanmean(center):.2f} "
+            f"best-ever mean {np.nanmean(best_ever):.2f} "
+            f"env_steps {max(r['env_steps_total'] for r in rows)}"
+        )
+
+
 # ---------------------------------------------------------------------- the run
 
 
@@ -1254,7 +1288,8 @@ def run_openai_es(
       backend: overrides ``config.backend``.
       evaluator: the evaluator to use; None takes ``evaluation.get_evaluator`` of
         ``config.evaluator_config()`` (cached: runs in one process share compiled programs).
-      verbose: print one line per generation and trial.
+      verbose: print progress: per generation, a line per trial for up to
+        :data:`VERBOSE_TRIAL_LINES` trials, else one line of their summary.
       resume: continue the run in ``out`` from its latest checkpoint. Its ``config.json``
         must describe this run (settings, trials, seed, budget), and so must the checkpoint.
         A directory without ``config.json``, or with partial files but no checkpoint (e.g. a
@@ -1460,6 +1495,7 @@ def run_openai_es(
             t_host += time.perf_counter() - t0
 
             best_fit = loop.best_fit
+            generation_rows = []
             for k in np.flatnonzero(loop.active):
                 f = fitness[k, : 2 * n]
                 i_best = int(np.argmax(f))
@@ -1484,6 +1520,7 @@ def run_openai_es(
                     env_steps_total=int(loop.env_steps_total[k]),
                 )
                 loop.rows.append(row)
+                generation_rows.append(row)
                 if writer is not None:
                     writer.row(row)
                     args = (int(k), generation, f[i_best], cand_np[k, i_best], stats_used[k])
@@ -1491,12 +1528,8 @@ def run_openai_es(
                         writer.champion(f"trial{k:02d}_gen{generation:04d}", *args)
                     if improved:
                         writer.champion(f"trial{k:02d}_best", *args)
-                if verbose:
-                    print(
-                        f"gen {generation:4d} trial {k:2d} best {row['best']:10.2f} "
-                        f"mean {row['mean']:10.2f} center {row['center']:10.2f} "
-                        f"env_steps {row['env_steps_total']}"
-                    )
+            if verbose:
+                _print_generation(generation, generation_rows, k_trials)
             if writer is not None:
                 writer.flush()
             if budget is not None:

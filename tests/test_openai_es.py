@@ -488,3 +488,28 @@ def test_config_and_preset_validation():
         oe.OpenAIESConfig(task="Nope-v0", pairs=2, generations=1)
     with pytest.raises(ValueError, match="task"):
         oe.run_openai_es("Hopper-v5", oe.preset(TASK))
+
+
+def test_verbose_prints_a_summary_per_generation_for_many_trials(capsys):
+    """Beyond VERBOSE_TRIAL_LINES trials, one line a generation (the trials' summary)."""
+
+    def row(k, best, center):
+        return dict(
+            trial=k,
+            best=best,
+            mean=0.0,
+            center=center,
+            best_ever=best + 1.0,
+            env_steps_total=1000 * (k + 1),
+        )
+
+    few = [row(k, 10.0 * k, 1.0) for k in range(oe.VERBOSE_TRIAL_LINES)]
+    oe._print_generation(3, few, trials=oe.VERBOSE_TRIAL_LINES)
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split()[:4] for ln in lines] == [["gen", "3", "trial", str(k)] for k in range(4)]
+    many = [row(k, 10.0 * k, float("nan")) for k in range(6)]
+    oe._print_generation(7, many[:5], trials=6)  # a trial past its budget has no row
+    (line,) = capsys.readouterr().out.splitlines()
+    assert line.split()[:5] == ["gen", "7", "5", "of", "6"]
+    assert "best      40.00 (trials' mean 20.00) center mean nan best-ever mean 21.00" in line
+    assert line.endswith("env_steps 5000")
