@@ -506,7 +506,13 @@ def report(
         for alg in groups:
             rs = by_task[task][alg]
             n_trials = sum(int(r.trials.size) for r in rs)
-            n_gen = max(int(r.generations.max()) + 1 for r in rs)
+            # Pooled runs that ran for different lengths (one still in progress) show a range.
+            lengths = [int(r.generations.max()) + 1 for r in rs]
+            n_gen = (
+                f"{min(lengths)}"
+                if min(lengths) == max(lengths)
+                else f"{min(lengths)}-{max(lengths)}"
+            )
             paths = ", ".join(f"`{r.path}`" for r in rs)
             md.append(f"| {plot.label_of(alg)} | {paths} | {n_trials} | {n_gen} |")
         notes = [n for alg in groups for n in run_warnings(alg, by_task[task][alg])]

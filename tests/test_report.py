@@ -251,7 +251,7 @@ def test_experiment_resume_and_report(tmp_path: Path, monkeypatch: pytest.Monkey
 
 def test_report_warns_about_incomplete_and_mixed_runs(tmp_path: Path) -> None:
     a = _write_run(tmp_path / "runs", "Hopper-v5", "mbeann", 3, 4, 0)
-    b = _write_run(tmp_path / "runs2", "Hopper-v5", "mbeann", 3, 4, 1)
+    b = _write_run(tmp_path / "runs2", "Hopper-v5", "mbeann", 3, 2, 1)
     for d, population in ((a, 10), (b, 20)):
         data = json.loads((d / "config.json").read_text())
         data["config"].update(generations=4 if d == a else 9, population=population)
@@ -260,8 +260,9 @@ def test_report_warns_about_incomplete_and_mixed_runs(tmp_path: Path) -> None:
         (d / "config.json").write_text(json.dumps(data))
     rep = report([a, b], tmp_path / "out")
     md = rep.markdown_path.read_text()
-    assert f"`{b}` is incomplete (4 of 9 generations)" in md
+    assert f"`{b}` is incomplete (2 of 9 generations)" in md
     assert f"`{a}` is incomplete" not in md
+    assert f"| MBEANN | `{a}`, `{b}` | 6 | 2-4 |" in md  # the pooled runs' lengths
     assert "the pooled runs differ in generations, population." in md
     assert "MBEANN: the pooled runs share trial seeds 0, 1, 2, so those trials are repeats" in md
     js = json.loads(rep.json_path.read_text())
