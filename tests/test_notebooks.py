@@ -1,4 +1,4 @@
-"""Both notebooks run top to bottom at CI scale (nbclient, python3 kernel) and show their figures.
+"""The notebooks run top to bottom at CI scale (nbclient, python3 kernel) and show their figures.
 
 The kernel inherits ``MBEANN_NOTEBOOK_SCALE=ci`` and ``MBEANN_NOTEBOOK_OUT`` (a temporary
 folder) from this process; rendering uses OSMesa when there is no display (CI installs
@@ -15,7 +15,7 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-NAMES = ["01_quickstart.ipynb", "02_compare_algorithms.ipynb"]
+NAMES = ["01_quickstart.ipynb", "02_compare_algorithms.ipynb", "03_gpu_results.ipynb"]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -94,3 +94,24 @@ def test_compare_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
         assert (out / alg / "history.csv").exists()
     assert (out / "report" / "report.md").exists()
     assert (out / "report" / "halfcheetah-v5_final.png").exists()
+
+
+def test_gpu_results_explores_the_committed_record(tmp_path: Path, monkeypatch) -> None:
+    """The paper-scale record (15 trials x 200 generations) read, tested and replayed."""
+    nb = _execute("03_gpu_results.ipynb", tmp_path, monkeypatch)
+    listing = _text(_outputs(nb, "find_run_dirs(RECORDS)"))
+    for label in ("MBEANN ", "IN-MBEANN ", "SPLIT-MBEANN ", "SPLIT-MBEANN-2 "):
+        assert f"{label}" in listing
+    assert listing.count("15 trials, 200 generations, population 200") >= 4
+    assert _has(_outputs(nb, "plot.plot_run_summary"), "image/png")
+    tables = _text(_outputs(nb, "rep.link_tables"))
+    assert tables.count("Bonferroni factor") == 2  # fitness and links
+    # The committed record's findings: MBEANN below each normalized algorithm, and
+    # SPLIT-MBEANN's links below MBEANN's, both significant.
+    assert "yes (IN-MBEANN higher)" in tables and "yes (MBEANN higher)" in tables
+    assert _has(_outputs(nb, "plot.draw_network"), "image/png")
+    replays = _text(_outputs(nb, "gymnasium_returns("))
+    assert "over 2 Gymnasium resets of up to 200 steps" in replays
+    assert replays.count("| SPLIT-MBEANN |") == 1
+    assert "frames; Gymnasium return" in _text(_outputs(nb, "render.episode_frames"))
+    assert (tmp_path / "runs" / "03_gpu_results" / "ci" / "report" / "report.md").exists()
