@@ -1038,9 +1038,11 @@ def run_together(
     if len(outs) != len(set(outs)):
         raise ValueError("two runs of run_together write to the same run directory")
     evaluators: dict[tuple[str, int], Evaluator] = {}
+    keys = []  # each run's batch: runs of one key share an evaluator
     for r in requests:
         _check_run_args(r.config, r.trials, r.seed, r.out, r.resume)
         key = (batch_key(r.config.task, r.config), r.config.episode_steps)
+        keys.append(key)
         if key not in evaluators:
             evaluators[key] = (
                 evaluator if evaluator is not None else get_evaluator(r.config.task, r.config)
@@ -1050,10 +1052,10 @@ def run_together(
             "run_together's evaluator serves one batch, but these runs differ in task, backend, "
             "environment options, chunking, devices or episode_steps"
         )
-    active = []
-    for r in requests:
-        key = (batch_key(r.config.task, r.config), r.config.episode_steps)
-        active.append(_ActiveRun(r.config, r.trials, r.seed, r.out, r.resume, evaluators[key]))
+    active = [
+        _ActiveRun(r.config, r.trials, r.seed, r.out, r.resume, evaluators[key])
+        for r, key in zip(requests, keys, strict=True)
+    ]
     tasks = sorted({r.config.task for r in requests})
     _advance(active, progress, stop_after, f"{len(active)} runs {','.join(tasks)}", time_limit)
     return [a.state.history for a in active]

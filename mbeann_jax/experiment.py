@@ -235,24 +235,22 @@ def experiment(
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
         raise ValueError(f"stop_after must be an integer >= 1 or None, got {stop_after!r}")
+    es_options = (("es_env_steps", es_env_steps, 1), ("es_trials", es_trials, 1))
+    for name, value, minimum in es_options + (("es_seed", es_seed, 0),):
+        if value is None:
+            continue
+        integer = isinstance(value, int | np.integer) and not isinstance(value, bool)
+        if not integer or value < minimum:
+            raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        if name != "es_env_steps" and es_env_steps is None:
+            raise ValueError(f"{name} needs es_env_steps (the baseline's budget given outright)")
     if es_env_steps is not None:
-        integer = isinstance(es_env_steps, int | np.integer) and not isinstance(es_env_steps, bool)
-        if not integer or es_env_steps < 1:
-            raise ValueError(f"es_env_steps must be an integer >= 1, got {es_env_steps!r}")
         if ES_NAME not in names:
             raise ValueError(
                 f"es_env_steps is the {ES_NAME} baseline's budget, but the algorithms "
                 f"({', '.join(names)}) do not include {ES_NAME}"
             )
         es_env_steps = int(es_env_steps)
-    for name, value, minimum in (("es_trials", es_trials, 1), ("es_seed", es_seed, 0)):
-        if value is None:
-            continue
-        integer = isinstance(value, int | np.integer) and not isinstance(value, bool)
-        if not integer or value < minimum:
-            raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-        if es_env_steps is None:
-            raise ValueError(f"{name} needs es_env_steps (the baseline's budget given outright)")
     trials, seed = int(trials), int(seed)
     es_trials = trials if es_trials is None else int(es_trials)
     es_seed = seed if es_seed is None else int(es_seed)
