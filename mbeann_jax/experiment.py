@@ -235,8 +235,12 @@ def experiment(
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
         raise ValueError(f"stop_after must be an integer >= 1 or None, got {stop_after!r}")
-    es_options = (("es_env_steps", es_env_steps, 1), ("es_trials", es_trials, 1))
-    for name, value, minimum in es_options + (("es_seed", es_seed, 0),):
+    es_options = (
+        ("es_env_steps", es_env_steps, 1),
+        ("es_trials", es_trials, 1),
+        ("es_seed", es_seed, 0),
+    )
+    for name, value, minimum in es_options:
         if value is None:
             continue
         integer = isinstance(value, int | np.integer) and not isinstance(value, bool)

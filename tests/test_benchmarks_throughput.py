@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import sys
 
 import pytest
+from benchmark_module import load_benchmark
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks"))
-import throughput  # noqa: E402
+throughput = load_benchmark("throughput")
 
 
 def test_mjx_and_ceiling_on_the_toy_task(tmp_path):

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from benchmark_module import load_benchmark
 
 from mbeann_jax import presets
 from mbeann_jax.evaluation import get_evaluator
@@ -304,13 +305,7 @@ def test_bad_arguments(grow_config, tmp_path):
 
 
 def test_generation_benchmark_runs_at_tiny_size():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "generation.py"
-    spec = importlib.util.spec_from_file_location("bench_generation", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("generation")
     result = bench.run(
         tasks=("PointReach-v0",), trials=(2,), population=6, steps=30, generations=2, write=False
     )

@@ -8,12 +8,11 @@ the same physics, rewards and terminations (float64, bit for bit in practice; as
 from __future__ import annotations
 
 import json
-import os
-import sys
 
 import gymnasium
 import numpy as np
 import pytest
+from benchmark_module import load_benchmark
 
 from envs.native import NativeBatchEnv, reset_states
 from envs.tasks import TASK_NAMES, TaskRules, task_spec
@@ -308,8 +307,7 @@ def test_replay_native_matches_gymnasium_replay(task: str) -> None:
 
 
 def test_benchmark_smoke(tmp_path) -> None:
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    import native_throughput
+    native_throughput = load_benchmark("native_throughput")
 
     out = tmp_path / "native.json"
     result = native_throughput.run(

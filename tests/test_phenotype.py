@@ -6,13 +6,11 @@ Only a handful of JAX compilations: one jitted 50-step rollout, traced once per
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from benchmark_module import load_benchmark
 from reference_network import GAIN as REFERENCE_GAIN
 from reference_network import ReferenceNetwork
 
@@ -266,10 +264,7 @@ def test_outputs_to_actions():
 
 
 def test_host_ops_benchmark_smoke(tmp_path):
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "host_ops.py"
-    spec = importlib.util.spec_from_file_location("host_ops", path)
-    host_ops = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(host_ops)
+    host_ops = load_benchmark("host_ops")
     result = host_ops.run(population_sizes=(8,), generations=3, repeats=1, out=tmp_path / "h.json")
     row = result["rows"][0]
     assert row["population"] == 8

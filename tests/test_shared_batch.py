@@ -6,6 +6,7 @@ import threading
 
 import numpy as np
 import pytest
+from benchmark_module import load_benchmark
 
 from mbeann_jax.evaluation import EvalResult
 from mbeann_jax.genome import Genome
@@ -128,12 +129,7 @@ def test_batch_invariance_benchmark_finds_the_toy_task_invariant():
     """``benchmarks/batch_invariance.py`` at tiny size: on the toy task, other episodes before or
     after, in the same or a larger padded batch, change no return (the MuJoCo tasks' figures
     are in ``benchmarks/results/batch_invariance_cpu.md``)."""
-    import os
-    import sys
-
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks"))
-    import batch_invariance
-
+    batch_invariance = load_benchmark("batch_invariance")
     rows = batch_invariance.measure("PointReach-v0", 5, [4, 16])
     assert [(r["others"], r["placement"]) for r in rows] == [
         (4, "after"),
