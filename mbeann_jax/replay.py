@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,24 +28,37 @@ from mbeann_jax.host_network import HostNetwork
 from mbeann_jax.phenotype import compile_population
 
 
-def load_best_champion(run_dir: str | os.PathLike[str], trial: int | None = None) -> dict[str, Any]:
+def load_best_champion(
+    run_dir: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], trial: int | None = None
+) -> dict[str, Any]:
     """The best-ever champion of a run (of one trial, or the fittest over all trials).
 
     Args:
-        run_dir: the run directory.
-        trial: a trial index, or None for the best over trials.
+        run_dir: the run directory, or several (the pooled runs of one algorithm, as
+            ``report`` pools them): the fittest over all of them; a directory without a
+            champion file yet is passed over.
+        trial: a trial index (of each run: pooled runs number their trials from 0 each), or
+            None for the best over trials.
 
     Returns:
-        The champion dict (with ``"path"`` added).
+        The champion dict (with ``"path"`` added). Of equally fit champions, the first (in
+        the order of ``run_dir``, then of trials) wins.
+
+    Raises:
+        ValueError: when none of the directories has a best-champion file (for ``trial``).
     """
-    champions = Path(run_dir) / "champions"
-    if trial is not None:
-        paths = [champions / f"trial{trial:02d}_best.json"]
-    else:
-        paths = sorted(champions.glob("trial*_best.json"))
+    run_dirs = [run_dir] if isinstance(run_dir, (str, os.PathLike)) else list(run_dir)
+    paths = []
+    for directory in run_dirs:
+        champions = Path(directory) / "champions"
+        if trial is not None:
+            paths.append(champions / f"trial{trial:02d}_best.json")
+        else:
+            paths.extend(sorted(champions.glob("trial*_best.json")))
     paths = [p for p in paths if p.is_file()]
     if not paths:
-        raise ValueError(f"no best-champion file in {champions}")
+        where = ", ".join(str(Path(d) / "champions") for d in run_dirs) or "no run directory"
+        raise ValueError(f"no best-champion file in {where}")
     best = None
     for p in paths:
         c = load_champion(p)

@@ -138,18 +138,12 @@ def replay_best_champion(
     """
     from mbeann_jax.replay import load_best_champion
 
-    best: tuple[float, dict[str, Any], RunData] | None = None
-    for run in runs:
-        try:
-            champion = load_best_champion(run.path)
-        except ValueError:  # no champion file in this run
-            continue
-        fitness = -np.inf if champion.get("fitness") is None else float(champion["fitness"])
-        if best is None or fitness > best[0]:
-            best = (fitness, champion, run)
-    if best is None:
+    try:
+        champion = load_best_champion([run.path for run in runs])
+    except ValueError:  # no run has a champion file yet
         return None
-    _, champion, run = best
+    champions_dir = Path(champion["path"]).resolve().parent
+    run = next(r for r in runs if (Path(r.path) / "champions").resolve() == champions_dir)
     return _replay_champion(run, champion, episodes, seed)
 
 

@@ -115,3 +115,38 @@ def test_gpu_results_explores_the_committed_record(tmp_path: Path, monkeypatch) 
     assert replays.count("| SPLIT-MBEANN |") == 1
     assert "frames; Gymnasium return" in _text(_outputs(nb, "render.episode_frames"))
     assert (tmp_path / "runs" / "03_gpu_results" / "ci" / "report" / "report.md").exists()
+
+
+def test_gpu_results_explores_other_records_pooled(tmp_path: Path, monkeypatch) -> None:
+    """MBEANN_RECORDS: the CPU Hopper pilot's two records (20 + 10 trials, OpenAI-ES included),
+    pooled as the GPU halves will be: each algorithm's champion is the fittest of both."""
+    from mbeann_jax.replay import load_best_champion
+
+    record = Path("cpu_hopper") / "record"
+    halves = [record / "hopper-cpu-s0", record / "hopper-cpu-s20"]
+    monkeypatch.setenv("MBEANN_RECORDS", os.pathsep.join(map(str, halves)))
+    nb = _execute("03_gpu_results.ipynb", tmp_path, monkeypatch)
+    listing = _text(_outputs(nb, "find_run_dirs(RECORDS)"))
+    assert listing.count("Hopper-v5: 20 trials, 40 generations, population 50") == 4
+    assert listing.count("Hopper-v5: 10 trials, 40 generations, population 50") == 4
+    assert listing.count("OpenAI-ES (fixed topology)") == 2 and "51 episodes  (" in listing
+    tables = _text(_outputs(nb, "rep.link_tables"))
+    assert tables.count("Bonferroni factor 10 (pairs)") == 2  # five algorithms, 30 trials each
+    results = NOTEBOOKS.parent / "docs" / "results"
+    pooled = load_best_champion([results / h / "split-mbeann" for h in halves])
+    networks = _text(_outputs(nb, "plot.draw_network"))
+    assert (
+        f"fitness {pooled['fitness']:8.1f} (trial {pooled['trial']}, "
+        f"generation {pooled['generation']})" in networks
+    )
+    replays = _text(_outputs(nb, "gymnasium_returns("))
+    assert replays.count("| OpenAI-ES (fixed topology) |") == 1
+    assert replays.count("| SPLIT-MBEANN |") == 1
+
+
+def test_gpu_results_names_a_missing_record(tmp_path: Path, monkeypatch) -> None:
+    from nbclient.exceptions import CellExecutionError
+
+    monkeypatch.setenv("MBEANN_RECORDS", "cpu_hopper/record/no-such-run")
+    with pytest.raises(CellExecutionError, match="MBEANN_RECORDS names no record at .*no-such-run"):
+        _execute("03_gpu_results.ipynb", tmp_path, monkeypatch)
