@@ -134,6 +134,7 @@ def test_gpu_results_explores_other_records_pooled(tmp_path: Path, monkeypatch) 
     assert tables.count("Bonferroni factor 10 (pairs)") == 2  # five algorithms, 30 trials each
     results = NOTEBOOKS.parent / "docs" / "results"
     pooled = load_best_champion([results / h / "split-mbeann" for h in halves])
+    assert "hopper-cpu-s0" in pooled["path"]  # not the last record's, which the listing ends with
     networks = _text(_outputs(nb, "plot.draw_network"))
     assert (
         f"fitness {pooled['fitness']:8.1f} (trial {pooled['trial']}, "
