@@ -12,7 +12,9 @@ Examples::
 ``run`` starts from the paper's preset of the task and algorithm (``presets.paper``); every
 option given overrides one setting. ``evaluate`` replays the best champion in Gymnasium (CPU
 MuJoCo, numpy network), in the native MuJoCo backend (the exact re-check: Gymnasium's physics,
-batched over all cores) and in MJX, and prints the mean returns. ``experiment`` runs several
+batched over all cores) and in MJX, and prints the mean returns; given several run directories
+of one task (an experiment's halves, say), it replays the fittest champion of them all.
+``experiment`` runs several
 algorithms (and the ``openai-es`` baseline) on one task, resumably; ``report`` draws the
 paper's figures and Mann-Whitney U tables of run directories.
 
@@ -90,8 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir")
     p.add_argument("--no-progress", action="store_true")
 
-    p = sub.add_parser("evaluate", help="replay the best champion in Gymnasium and MJX")
-    p.add_argument("run_dir")
+    p = sub.add_parser(
+        "evaluate",
+        help="replay the best champion in Gymnasium and MJX (of one run, or the fittest of "
+        "several runs of one task, e.g. the halves of an experiment split over device sessions)",
+    )
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--trial", type=int, default=None, help="one trial's champion (default best)")
     p.add_argument("--seed", type=int, default=0, help="first reset seed")
@@ -222,8 +228,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     if args.mjx_batch is not None and args.mjx_batch < 1:
         raise ValueError(f"--mjx-batch must be >= 1, got {args.mjx_batch}")
-    config, trials, _ = read_run_config(args.run_dir)
-    champion = replay.load_best_champion(args.run_dir, args.trial)
+    configs = {d: read_run_config(d) for d in args.run_dirs}
+    tasks = sorted({config.task for config, _, _ in configs.values()})
+    if len(tasks) > 1:
+        raise ValueError(f"evaluate pools runs of one task; these run {', '.join(tasks)}")
+    champion = replay.load_best_champion(args.run_dirs, args.trial)
+    # The champion is replayed under its own run's settings (episode length, env options,
+    # batch), which pooled runs of one task may not share.
+    run_dir = _run_dir_of(champion, args.run_dirs)
+    config, trials, _ = configs[run_dir]
     steps = args.max_steps or config.episode_steps
     print(
         f"champion {champion['path']}: trial {champion['trial']}, generation "
@@ -260,7 +273,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if not args.no_mjx:
         # The run's batch and the champion's capacity: the same program as during the run, so
         # the persistent compilation cache can serve it.
-        capacity = _champion_capacity(args.run_dir, champion)
+        capacity = _champion_capacity(run_dir, champion)
         r = replay.mjx_returns(
             champion,
             config,
@@ -332,6 +345,15 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _print_returns(simulator: str, returns: Sequence[float]) -> None:
     """One line of per-episode returns (``evaluate``), e.g. ``mjx returns: 1.0 2.5``."""
     print(f"{simulator} returns: " + " ".join(f"{x:.1f}" for x in returns))
+
+
+def _run_dir_of(champion: dict, run_dirs: list[str]) -> str:
+    """Which of ``run_dirs`` holds ``champion`` (its file lies in ``RUN_DIR/champions``)."""
+    home = Path(champion["path"]).resolve().parent.parent
+    for d in run_dirs:
+        if Path(d).resolve() == home:
+            return d
+    raise ValueError(f"{champion['path']} lies in none of {', '.join(run_dirs)}")
 
 
 def _champion_capacity(run_dir: str, champion: dict) -> int | None:

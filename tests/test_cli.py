@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 
 import pytest
 
@@ -62,6 +63,20 @@ def test_run_resume_evaluate_on_the_toy_task(tmp_path, capsys):
     assert len(printed.split("mjx returns: ")[1].split("\n")[0].split()) == 3
     assert cli.main(["evaluate", str(out), "--mjx-batch", "0"]) == 2
     assert "--mjx-batch must be >= 1" in capsys.readouterr().err
+    # Pooled runs of one task: the fittest champion of all, replayed under its own run's config.
+    second = tmp_path / "toy2"
+    shutil.copytree(out, second)
+    best = second / "champions" / "trial01_best.json"
+    champion = json.loads(best.read_text())
+    champion["fitness"] = float(champion["fitness"]) + 1.0
+    best.write_text(json.dumps(champion))
+    assert cli.main(["evaluate", str(out), str(second), "--episodes", "1", "--no-mjx"]) == 0
+    assert f"champion {best}: trial 1" in capsys.readouterr().out
+    cfg = json.loads((second / "config.json").read_text())
+    cfg["config"]["task"] = "HalfCheetah-v5"
+    (second / "config.json").write_text(json.dumps(cfg))
+    assert cli.main(["evaluate", str(out), str(second), "--no-mjx"]) == 2
+    assert "pools runs of one task" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
