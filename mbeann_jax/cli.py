@@ -14,9 +14,8 @@ option given overrides one setting. ``evaluate`` replays the best champion in Gy
 MuJoCo, numpy network), in the native MuJoCo backend (the exact re-check: Gymnasium's physics,
 batched over all cores) and in MJX, and prints the mean returns; given several run directories
 of one task (an experiment's halves, say), it replays the fittest champion of them all.
-``experiment`` runs several
-algorithms (and the ``openai-es`` baseline) on one task, resumably; ``report`` draws the
-paper's figures and Mann-Whitney U tables of run directories.
+``experiment`` runs several algorithms (and the ``openai-es`` baseline) on one task,
+resumably; ``report`` draws the paper's figures and Mann-Whitney U tables of run directories.
 
 The command line turns on JAX's persistent compilation cache (``$MBEANN_JAX_CACHE_DIR``,
 default ``~/.cache/mbeann_jax/xla``; set it to ``off`` to disable), so that ``resume`` and

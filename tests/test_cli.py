@@ -63,7 +63,7 @@ def test_run_resume_evaluate_on_the_toy_task(tmp_path, capsys):
     assert len(printed.split("mjx returns: ")[1].split("\n")[0].split()) == 3
     assert cli.main(["evaluate", str(out), "--mjx-batch", "0"]) == 2
     assert "--mjx-batch must be >= 1" in capsys.readouterr().err
-    # Pooled runs of one task: the fittest champion of all, replayed under its own run's config.
+    # Pooled runs of one task: the fittest champion of all of them (here the second run's).
     second = tmp_path / "toy2"
     shutil.copytree(out, second)
     best = second / "champions" / "trial01_best.json"
