@@ -227,14 +227,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     if args.mjx_batch is not None and args.mjx_batch < 1:
         raise ValueError(f"--mjx-batch must be >= 1, got {args.mjx_batch}")
-    configs = {d: read_run_config(d) for d in args.run_dirs}
+    configs = {Path(d): read_run_config(d) for d in args.run_dirs}
     tasks = sorted({config.task for config, _, _ in configs.values()})
     if len(tasks) > 1:
         raise ValueError(f"evaluate pools runs of one task; these run {', '.join(tasks)}")
     champion = replay.load_best_champion(args.run_dirs, args.trial)
     # The champion is replayed under its own run's settings (episode length, env options,
-    # batch), which pooled runs of one task may not share.
-    run_dir = _run_dir_of(champion, args.run_dirs)
+    # batch), which pooled runs of one task may not share; its file is RUN_DIR/champions/*.
+    run_dir = Path(champion["path"]).parent.parent
     config, trials, _ = configs[run_dir]
     steps = args.max_steps or config.episode_steps
     print(
@@ -346,16 +346,7 @@ def _print_returns(simulator: str, returns: Sequence[float]) -> None:
     print(f"{simulator} returns: " + " ".join(f"{x:.1f}" for x in returns))
 
 
-def _run_dir_of(champion: dict, run_dirs: list[str]) -> str:
-    """Which of ``run_dirs`` holds ``champion`` (its file lies in ``RUN_DIR/champions``)."""
-    home = Path(champion["path"]).resolve().parent.parent
-    for d in run_dirs:
-        if Path(d).resolve() == home:
-            return d
-    raise ValueError(f"{champion['path']} lies in none of {', '.join(run_dirs)}")
-
-
-def _champion_capacity(run_dir: str, champion: dict) -> int | None:
+def _champion_capacity(run_dir: str | os.PathLike[str], champion: dict) -> int | None:
     import csv
 
     try:
