@@ -8,7 +8,11 @@ time, and float64 (JAX_ENABLE_X64=1) stays out of the pytest process.
 Jobs:
     ("parity", task, precision): `tests/_envs_oracle.py TASK PRECISION` (one vmapped
         `reset_to` + one vmapped `step` vs Gymnasium; float64 adds the open-loop episodes).
-    ("es",): brax's ES trainer, a few tiny iterations on HalfCheetah-v5.
+    ("es",): brax's ES trainer, one tiny epoch on HalfCheetah-v5, evaluated before and after.
+        One epoch, because brax 0.14.2 compiles its epoch (and its evaluator) a second time
+        when fed its own output: that output carries an explicit mesh sharding the initial
+        state lacks (JAX_EXPLAIN_CACHE_MISSES=1 shows it). Each extra epoch compile was ~40 s
+        of this job's ~190 s on the 2-core CI machine.
     ("bench",): `benchmarks/env_throughput.run` at tiny size.
 """
 
@@ -34,7 +38,7 @@ env = envs.make("HalfCheetah-v5")
 t0 = time.perf_counter()
 progress = []
 make_policy, params, metrics = es.train(
-    environment=env, num_timesteps=2 * 4 * 8 * 3, episode_length=8, population_size=4,
+    environment=env, num_timesteps=2 * 4 * 8, episode_length=8, population_size=4,
     num_eval_envs=4, num_evals=2, seed=0,
     progress_fn=lambda step, m: progress.append((int(step), float(m["eval/episode_reward"]))),
 )
