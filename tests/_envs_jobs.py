@@ -11,8 +11,9 @@ Jobs:
     ("es",): brax's ES trainer, one tiny epoch on HalfCheetah-v5, evaluated before and after.
         One epoch, because brax 0.14.2 compiles its epoch (and its evaluator) a second time
         when fed its own output: that output carries an explicit mesh sharding the initial
-        state lacks (JAX_EXPLAIN_CACHE_MISSES=1 shows it). Each extra epoch compile was ~40 s
-        of this job's ~190 s on the 2-core CI machine.
+        state lacks (JAX_EXPLAIN_CACHE_MISSES=1 shows it). With three epochs this job took
+        ~190 s alone on a 2-core CPU, ~40 s of it the epoch's second compile; the evaluator's
+        second compile remains.
     ("bench",): `benchmarks/env_throughput.run` at tiny size.
 """
 
