@@ -217,13 +217,13 @@ def table(rows) -> str:
     lines = [
         "| task | set | evaluator | slots | episodes | step limit | mean length "
         "| taken env-steps/s | executed env-steps/s | taken / executed | speed-up (taken/s) "
-        "| compile s | equal lengths | max return diff |",
+        "| ms per loop step | compile s | equal lengths | max return diff |",
         "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
-        "| ---: |",
+        "| ---: | ---: |",
     ]
     base = {}
     for r in rows:
-        key = (r["task"], r["set"])
+        key = (r["task"], r["set"], r["episodes"])
         if r["evaluator"] == "lockstep":
             base[key] = r["taken_env_steps_per_s"]
         speed = r["taken_env_steps_per_s"] / base[key] if key in base else float("nan")
@@ -234,7 +234,8 @@ def table(rows) -> str:
             f"| {r['max_steps']} | {r['episode_length_mean']:.0f} "
             f"| {r['taken_env_steps_per_s']:,.0f} "
             f"| {r['executed_env_steps_per_s']:,.0f} | {r['taken_over_executed']:.3f} "
-            f"| {speed:.2f}x | {r['compile_seconds']:.1f} "
+            f"| {speed:.2f}x | {1000 * r['seconds'] / max(r['steps_run'], 1):.1f} "
+            f"| {r['compile_seconds']:.1f} "
             f"| {'-' if equal is None else f'{equal:.3f}'} "
             f"| {'-' if diff is None else f'{diff:.3g}'} |"
         )
@@ -324,7 +325,9 @@ def run(
             f"\n\n{commands}; CPU {record['cpu']} ({record['cpu_count']} cores), "
             f"load average {la0:.1f} at the start, {la1:.1f} at the end; chunk {chunk_steps} "
             f"steps. Lockstep's slots are its padded batch; "
-            f"speed-up is taken env-steps/s against the lockstep row of the same task and set; "
+            f"speed-up is taken env-steps/s against the lockstep row of the same task, set and "
+            f"episode count; ms per loop step is the rollout's seconds over the steps its loop "
+            f"ran (every slot steps once per loop step); "
             f"equal lengths and max return diff compare each queue row's episodes with the "
             f"lockstep row's.\n\n{table(record['rows'])}\n"
         )

@@ -172,13 +172,16 @@ def test_default_slots_rule():
     assert default_slots(48) == 48
     assert default_slots(1000) == 128
     assert default_slots(100_000) == 12_512
-    # An accelerator keeps at least 4096 slots per device busy...
-    assert default_slots(24_000, platform="gpu") == 4096
-    assert default_slots(60_000, platform="gpu") == 7504
-    assert default_slots(60_000, n_devices=4, platform="gpu") == 16_384
-    # ... unless its memory holds fewer.
-    assert default_slots(60_000, platform="gpu", slot_bytes=10**6, memory_bytes=4 * 10**9) == 2000
+    assert default_slots(1000, n_devices=4) == 256
+    # An accelerator, whose loop step costs about the same for 1 or 10,000 slots, steps the
+    # whole batch (lockstep) ...
+    assert default_slots(24_000, platform="gpu") == 24_000
+    assert default_slots(60_001, platform="gpu") == 60_016
+    assert default_slots(60_000, n_devices=4, platform="gpu") == 60_032
     assert default_slots(7, platform="gpu") == 16
+    # ... unless its memory holds fewer; then a queue over as many slots as fit.
+    assert default_slots(60_000, platform="gpu", slot_bytes=10**6, memory_bytes=4 * 10**9) == 2000
+    assert default_slots(1000, slot_bytes=10**6, memory_bytes=10**8) == 64
     assert round_slots(1) == 16 and round_slots(7, n_devices=2) == 32 and round_slots(33) == 48
     with pytest.raises(ValueError, match="episodes"):
         default_slots(0)

@@ -177,9 +177,10 @@ class EvalSpec:
             task whose episodes never terminate early (HalfCheetah), else
             ``evaluation.queue.default_slots`` from the batch size, the device count and kind
             and the device's memory (on a CPU an eighth of the batch, at least 64; on an
-            accelerator at least 4096 per device). An integer is rounded up to a multiple of
-            16 per device (``evaluation.queue.round_slots``). When S is smaller than the
-            (padded) batch the batch runs as a queue of episodes over S slots
+            accelerator the whole batch, lockstep, within half its memory). An integer is
+            rounded up to a multiple of 16 per device (``evaluation.queue.round_slots``).
+            When S is smaller than the (padded) batch the batch runs as a queue of episodes
+            over S slots
             (``evaluation.queue``): a slot whose episode ended takes the next one, so no
             finished episode is stepped for long; otherwise it runs in lockstep, every
             episode at once, as a batch of B slots would. The native backend steps only

@@ -132,16 +132,13 @@ class _Slots(NamedTuple):
     out: EpisodeOutputs
 
 
-ACCELERATOR_MIN_SLOTS = 4096
-"""Fewest slots per accelerator: below a few thousand parallel episodes a GPU is not busy."""
-
 CPU_MIN_SLOTS = 64
 """Fewest slots on a CPU, whose cost is nearly proportional to the slot-steps executed."""
 
 QUEUE_DEPTH = 8
-"""Default episodes per slot: the final chunks run with the queue empty and slots idling until
-the longest remaining episode ends, a waste of up to S x (longest episode) slot-steps; eight
-episodes per slot keep it a small part of the call's work."""
+"""Default episodes per slot on a CPU: the final chunks run with the queue empty and slots
+idling until the longest remaining episode ends, a waste of up to S x (longest episode)
+slot-steps; eight episodes per slot keep it a small part of the call's work."""
 
 MEMORY_FRACTION = 0.5
 """Share of a device's memory the slots may take (the rest: the inputs, outputs, XLA)."""
@@ -157,12 +154,16 @@ def default_slots(
 ) -> int:
     """The number of slots S for a call of ``episodes`` episodes.
 
-    ``S = max(episodes / QUEUE_DEPTH, minimum)`` with ``minimum`` =
-    :data:`ACCELERATOR_MIN_SLOTS` per device on an accelerator, :data:`CPU_MIN_SLOTS` on a CPU;
-    at most ``MEMORY_FRACTION x memory_bytes / slot_bytes`` per device when both are known;
-    rounded up to a multiple of ``multiple x n_devices`` (whole SIMD blocks on every device,
-    so no episode runs in an element-wise kernel's remainder loop) and never more than the
-    batch needs (``episodes`` rounded up the same way: a lockstep batch).
+    On a CPU a loop step costs about one episode-step per slot, so fewer slots waste less:
+    ``S = max(episodes / QUEUE_DEPTH, CPU_MIN_SLOTS)``. On an accelerator a loop step's cost is
+    mostly fixed (the physics' kernel launches and solver iterations) up to about ten thousand
+    slots, so the number of loop steps, not the slots, sets the time, and a queue's longer loop
+    costs more than the lockstep batch's idle slots save unless nearly every episode is short
+    (``docs/scaling.md``, "Lockstep or queue"): S is the whole batch (lockstep). On both, S is
+    at most ``MEMORY_FRACTION x memory_bytes / slot_bytes`` per device when both are known,
+    rounded up to a multiple of ``multiple x n_devices`` (whole SIMD blocks on every device, so
+    no episode runs in an element-wise kernel's remainder loop) and never more than the batch
+    needs (``episodes`` rounded up the same way: a lockstep batch).
 
     Args:
         episodes: E, the episodes of the call.
@@ -181,8 +182,10 @@ def default_slots(
     if int(n_devices) < 1:
         raise ValueError(f"n_devices must be >= 1, got {n_devices}")
     unit = int(multiple) * int(n_devices)
-    minimum = (CPU_MIN_SLOTS if platform == "cpu" else ACCELERATOR_MIN_SLOTS) * int(n_devices)
-    slots = max(-(-int(episodes) // QUEUE_DEPTH), minimum)
+    if platform == "cpu":
+        slots = max(-(-int(episodes) // QUEUE_DEPTH), CPU_MIN_SLOTS * int(n_devices))
+    else:
+        slots = int(episodes)
     if slot_bytes and memory_bytes:
         fits = int(MEMORY_FRACTION * memory_bytes // slot_bytes) * int(n_devices)
         slots = min(slots, max(fits, unit))

@@ -51,9 +51,9 @@ class TaskSettings:
         None,
         "MJX backend: episode-queue slots S over all devices (rounded up to 16 per device); a "
         "batch larger than S runs as a queue that refills a slot when its episode ends, so "
-        "episodes that ended are not stepped on. Default: per batch, an eighth of it, at least "
-        "64 on a CPU or 4096 per accelerator, within half the accelerator's memory; lockstep "
-        "for tasks whose episodes never end early. S >= the batch steps it in lockstep",
+        "episodes that ended are not stepped on. Default: per batch, on a CPU an eighth of it, at "
+        "least 64; on an accelerator the whole batch (lockstep), within half its memory; "
+        "lockstep for tasks whose episodes never end early. S >= the batch steps it in lockstep",
     )
     chunk_steps: int = setting(50, "steps per scan chunk of the evaluator's early-exit loop")
 
