@@ -1,9 +1,10 @@
 """Background subprocess jobs of the environment tests (started once, shared by the modules).
 
 MJX compilation dominates the environment tests, so every job that compiles physics runs in
-its own Python subprocess, all started together the first time any `test_envs_*` module asks
-for one, and collected when a test needs its result: the 2-core CI machine compiles two at a
-time, and float64 (JAX_ENABLE_X64=1) stays out of the pytest process.
+its own Python subprocess at the lowest CPU priority, all started together when collection
+selects a test of a module that sets `USES_ENV_JOBS` (`tests/conftest.py`, which also runs
+those tests last), and collected when a test needs its result: the jobs fill the CPU that the
+other tests leave idle, and float64 (JAX_ENABLE_X64=1) stays out of the pytest process.
 
 Jobs:
     ("parity", task, precision, impl): `tests/_envs_oracle.py TASK PRECISION` (one vmapped
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -70,8 +72,9 @@ def _spawn(key: tuple[str, ...], args: list[str], x64: bool = False) -> None:
     env["JAX_ENABLE_X64"] = "1" if x64 else "0"
     env["JAX_PLATFORMS"] = env.get("JAX_PLATFORMS", "cpu")
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    nice = shutil.which("nice")  # the lowest CPU priority: the tests beside it keep theirs
     _JOBS[key] = subprocess.Popen(
-        [sys.executable, *args],
+        [*([nice, "-n", "19"] if nice else []), sys.executable, *args],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,

@@ -1,12 +1,61 @@
-"""Shared fixtures of the engine tests: grown genomes and a tiny toy-task configuration."""
+"""Session set-up of the test suite, and shared fixtures (grown genomes).
+
+Two things keep the suite's wall time near its CPU time on a small machine:
+
+* One persistent JAX compilation cache for the session, in a fresh temporary directory that
+  every test process shares (the pytest process, CLI subprocesses, notebook kernels, the
+  environment jobs): a program that several processes compile, such as a toy task's rollout
+  in each CLI run of the same shape, is compiled once. A fresh directory per session means no
+  test ever reads a program compiled by an earlier version of the code.
+* The environment jobs (`tests/_envs_jobs.py`: MJX compiles of the three tasks, minutes of CPU)
+  start as soon as collection selects a test that needs one, at the lowest CPU priority, and
+  those tests run last: the jobs use the CPU the other tests leave idle, and the other tests,
+  some of which wait on subprocesses with deadlines, run at full speed.
+"""
 
 from __future__ import annotations
+
+import os
+import shutil
+import sys
+import tempfile
 
 import numpy as np
 import pytest
 
 from mbeann_jax.genomes.genome import Genome
 from mbeann_jax.genomes.mutation import MutationConfig, mutate
+
+_CACHE_DIR = tempfile.mkdtemp(prefix="mbeann-jax-tests-xla-")
+for _name in ("MBEANN_JAX_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR"):
+    os.environ[_name] = _CACHE_DIR
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+if "jax" in sys.modules:  # imported before this file (a plugin): configure it directly
+    sys.modules["jax"].config.update("jax_compilation_cache_dir", _CACHE_DIR)
+    sys.modules["jax"].config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def _uses_env_jobs(item: pytest.Item) -> bool:
+    return bool(getattr(item.module, "USES_ENV_JOBS", False))
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Move the tests of modules that wait for environment jobs to the end (order kept)."""
+    items[:] = [it for it in items if not _uses_env_jobs(it)] + [
+        it for it in items if _uses_env_jobs(it)
+    ]
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start the environment jobs when a selected test needs them."""
+    if any(_uses_env_jobs(it) for it in session.items):
+        import _envs_jobs
+
+        _envs_jobs.start_all()
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    shutil.rmtree(_CACHE_DIR, ignore_errors=True)
 
 
 def grow_genomes(

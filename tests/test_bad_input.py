@@ -30,15 +30,9 @@ TOY = ["--task", "PointReach-v0", "--algorithm", "split-mbeann", "--population",
 TOY += ["--generations", "2", "--episode-steps", "10", "--chunk-steps", "10", "--no-progress"]
 
 
-@pytest.fixture(autouse=True)
-def _no_persistent_cache(monkeypatch):
-    monkeypatch.setenv("MBEANN_JAX_CACHE_DIR", "off")
-
-
 @pytest.fixture(scope="module")
 def toy_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("toy") / "run"
-    os.environ["MBEANN_JAX_CACHE_DIR"] = "off"
     assert cli.main(["run", *TOY, "--trials", "2", "--out", str(out)]) == 0
     return out
 
@@ -379,7 +373,7 @@ def test_ctrl_c_ends_with_one_line_and_status_130(tmp_path):
     out = tmp_path / "long"
     argv = [*TOY[:4], "--population", "6", "--generations", "100000", "--episode-steps", "10"]
     argv += ["--checkpoint-every", "2", "--out", str(out), "--no-progress"]
-    env = {**os.environ, "MBEANN_JAX_CACHE_DIR": "off"}
+    env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
     # Python's own Ctrl-C handler, also where this process was started with SIGINT ignored
     # (a background job of a non-interactive shell), which a child would inherit.

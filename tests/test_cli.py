@@ -11,11 +11,6 @@ import pytest
 from mbeann_jax import cli
 
 
-@pytest.fixture(autouse=True)
-def _no_persistent_cache(monkeypatch):
-    monkeypatch.setenv("MBEANN_JAX_CACHE_DIR", "off")
-
-
 def _rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))

@@ -12,6 +12,8 @@ from brax.envs.wrappers import training as brax_training
 from mbeann_jax import envs
 from mbeann_jax.envs.mjx_env import MjxLocomotionEnv
 
+USES_ENV_JOBS = True  # tests/conftest.py starts the jobs early and runs these tests last
+
 
 @pytest.fixture(scope="module", autouse=True)
 def _jobs() -> None:

@@ -20,6 +20,9 @@ TOL = {"float32": 1e-4, "float64": 1e-9}
 CASES = [("float32", "jax"), ("float64", "jax"), ("float32", "warp")]
 
 
+USES_ENV_JOBS = True  # tests/conftest.py starts the jobs early and runs these tests last
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _jobs() -> None:
     _envs_jobs.start_all()

@@ -50,13 +50,7 @@ KILLS_PER_COMMAND = 6
 COUNTS: dict[str, int] = {"kills": 0, "mid_save": 0, "corruptions": 0, "errors": 0}
 
 
-@pytest.fixture(autouse=True)
-def _no_persistent_cache(monkeypatch):
-    monkeypatch.setenv("MBEANN_JAX_CACHE_DIR", "off")
-
-
 def _child(argv: list[str]) -> None:
-    os.environ["MBEANN_JAX_CACHE_DIR"] = "off"
     sys.exit(cli.main(argv))
 
 
