@@ -1,11 +1,11 @@
-"""Session set-up of the test suite, and shared fixtures (grown genomes).
+"""Set-up of the test suite, and shared fixtures (grown genomes).
 
 Two things keep the suite's wall time near its CPU time on a small machine:
 
-* One persistent JAX compilation cache for the session, in a fresh temporary directory that
+* One persistent JAX compilation cache for the test run, in a fresh temporary directory that
   every test process shares (the pytest process, CLI subprocesses, notebook kernels, the
   environment jobs): a program that several processes compile, such as a toy task's rollout
-  in each CLI run of the same shape, is compiled once. A fresh directory per session means no
+  in each CLI run of the same shape, is compiled once. A fresh directory per test run means no
   test ever reads a program compiled by an earlier version of the code.
 * The environment jobs (`tests/_envs_jobs.py`: MJX compiles of the three tasks, minutes of CPU)
   start as soon as collection selects a test that needs one, at the lowest CPU priority, and
