@@ -28,7 +28,8 @@ chaotic physics can amplify that over an episode; the share of equal lengths and
 return difference are reported).
 
 Writes ``benchmarks/results/mixed_lengths_<tag>.json`` (``rows`` of ``{task, set, evaluator,
-slots, episodes, taken_env_steps_per_s, executed_env_steps_per_s, ...}``) and ``.md``.
+slots, episodes, taken_env_steps_per_s, executed_env_steps_per_s, ...}``) and ``.md``, both
+rewritten after every row, so a run stopped part-way (a time limit) keeps the rows it measured.
 
 Run (GPU, the four algorithms' joint batch of Hopper's paper settings)::
 
@@ -45,7 +46,7 @@ import argparse
 import json
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -164,8 +165,13 @@ def measure(
     seed: int,
     repeats: int,
     verbose: bool = True,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """The rows of one task: for every set, the lockstep batch, then the queue per slot count."""
+    """The rows of one task: for every set, the lockstep batch, then the queue per slot count.
+
+    ``on_row`` is called with each row as soon as it is measured (the record is written row by
+    row, so a run stopped part-way keeps every row it measured).
+    """
     base = EvalSpec(task, backend="mjx", episode_steps=steps, obs_clip=None, chunk_steps=chunk)
     lock = _Way("lockstep", 0, base.replace(slots=episodes))
     lock.slots = lock.ev.padded_batch(episodes)
@@ -198,6 +204,8 @@ def measure(
                     np.max(np.abs(best.returns - reference.returns)[ok], initial=0.0)
                 )
             rows.append(r)
+            if on_row is not None:
+                on_row(r)
             if verbose:
                 print(fmt(r), flush=True)
     return rows
@@ -311,10 +319,9 @@ def run(
         record["load_average_start"] = old.get("load_average_start", record["load_average_start"])
         record["rows"] = old["rows"]
     record.setdefault("commands", [record["command"]])
-    for task in tasks:
-        record["rows"] += measure(
-            task, sets, episodes, slots, steps, chunk_steps, seed, repeats, verbose
-        )
+
+    def save(new_row: dict[str, Any]) -> None:
+        record["rows"].append(new_row)
         record["load_average_end"] = os.getloadavg()
         out.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(record, indent=2))
@@ -332,6 +339,9 @@ def run(
             f"lockstep row's.\n\n{table(record['rows'])}\n"
         )
         (out / f"mixed_lengths_{tag}.md").write_text(md)
+
+    for task in tasks:
+        measure(task, sets, episodes, slots, steps, chunk_steps, seed, repeats, verbose, save)
     if verbose:
         print(table(record["rows"]))
     return record

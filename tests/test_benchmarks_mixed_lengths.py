@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from benchmark_module import load_benchmark
 
 mixed_lengths = load_benchmark("mixed_lengths")
@@ -43,3 +44,32 @@ def test_lockstep_and_queue_rows_on_the_toy_task(tmp_path):
     assert data["command"] == "pytest" and len(data["rows"]) == 2
     md = (tmp_path / "mixed_lengths_smoke.md").read_text()
     assert "| PointReach-v0 | initial | queue | 16 | 40 |" in md
+
+
+def test_a_run_stopped_part_way_keeps_the_rows_it_measured(tmp_path, monkeypatch):
+    calls = []
+    evaluate = mixed_lengths.evaluate_batch
+
+    def evaluate_then_stop(*args, **kwargs):
+        calls.append(1)
+        if len(calls) > 1:  # the lockstep row is measured, the queue's evaluation is stopped
+            raise KeyboardInterrupt
+        return evaluate(*args, **kwargs)
+
+    monkeypatch.setattr(mixed_lengths, "evaluate_batch", evaluate_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        mixed_lengths.run(
+            tasks=["PointReach-v0"],
+            sets=["initial"],
+            episodes=40,
+            slots=[16],
+            steps=40,
+            repeats=1,
+            tag="stopped",
+            out_dir=tmp_path,
+            verbose=False,
+        )
+    rows = json.loads((tmp_path / "mixed_lengths_stopped.json").read_text())["rows"]
+    assert [r["evaluator"] for r in rows] == ["lockstep"]
+    md = (tmp_path / "mixed_lengths_stopped.md").read_text()
+    assert "| PointReach-v0 | initial | lockstep | 48 | 40 |" in md
