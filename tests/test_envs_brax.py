@@ -5,7 +5,6 @@ from __future__ import annotations
 import _envs_jobs
 import jax
 import jax.numpy as jnp
-import pytest
 from brax import envs as brax_envs
 from brax.envs.wrappers import training as brax_training
 
@@ -13,11 +12,6 @@ from mbeann_jax import envs
 from mbeann_jax.envs.mjx_env import MjxLocomotionEnv
 
 USES_ENV_JOBS = True  # tests/conftest.py starts the jobs early and runs these tests last
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _jobs() -> None:
-    _envs_jobs.start_all()
 
 
 def test_registered_with_brax() -> None:

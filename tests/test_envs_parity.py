@@ -23,11 +23,6 @@ CASES = [("float32", "jax"), ("float64", "jax"), ("float32", "warp")]
 USES_ENV_JOBS = True  # tests/conftest.py starts the jobs early and runs these tests last
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _jobs() -> None:
-    _envs_jobs.start_all()
-
-
 @pytest.mark.parametrize(("precision", "impl"), CASES)
 @pytest.mark.parametrize("task", TASKS)
 def test_one_step_reward_terms(task: str, precision: str, impl: str) -> None:

@@ -28,11 +28,6 @@ ROOT = Path(__file__).resolve().parents[1]
 USES_ENV_JOBS = True  # tests/conftest.py starts the jobs early and runs these tests last
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _jobs() -> None:
-    _envs_jobs.start_all()
-
-
 def test_warp_is_installed() -> None:
     import warp
 

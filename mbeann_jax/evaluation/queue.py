@@ -159,11 +159,11 @@ def default_slots(
     mostly fixed (the physics' kernel launches and solver iterations) up to about ten thousand
     slots, so the number of loop steps, not the slots, sets the time, and a queue's longer loop
     costs more than the lockstep batch's idle slots save unless nearly every episode is short
-    (``docs/scaling.md``, "Lockstep or queue"): S is the whole batch (lockstep). On both, S is
-    at most ``MEMORY_FRACTION x memory_bytes / slot_bytes`` per device when both are known,
-    rounded up to a multiple of ``multiple x n_devices`` (whole SIMD blocks on every device, so
-    no episode runs in an element-wise kernel's remainder loop) and never more than the batch
-    needs (``episodes`` rounded up the same way: a lockstep batch).
+    (``docs/scaling.md``, "Lockstep batch or episode queue"): S is the whole batch (lockstep).
+    On both, S is at most ``MEMORY_FRACTION x memory_bytes / slot_bytes`` per device when both
+    are known, rounded up to a multiple of ``multiple x n_devices`` (whole SIMD blocks on every
+    device, so no episode runs in an element-wise kernel's remainder loop) and never more than
+    the batch needs (``episodes`` rounded up the same way: a lockstep batch).
 
     Args:
         episodes: E, the episodes of the call.
