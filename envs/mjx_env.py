@@ -17,10 +17,14 @@ physics is never used. Its states are plain pytrees of batch-leading arrays like
 Episode contract (what the evaluator relies on):
     * `State.done` is 1.0 on TERMINATION only (unhealthy with `terminate_when_unhealthy`, or a
       diverged physics state), never on truncation.
-    * `State.info["steps"]` counts environment steps since reset and
-      `State.info["truncation"]` is 1.0 once `steps >= max_episode_steps` (Gymnasium's
+    * `State.info["elapsed_steps"]` counts environment steps since reset and
+      `State.info["truncation"]` is 1.0 once `elapsed_steps >= max_episode_steps` (Gymnasium's
       `TimeLimit`, which reports truncation even on a terminal step). Nothing stops or resets
-      the episode here: the evaluator owns the episode length.
+      the episode here: the evaluator owns the episode length. `info["steps"]` is left to
+      brax's `EpisodeWrapper`, which owns it: it adds `action_repeat` to `info["steps"]` after
+      each step and ends the episode at its `episode_length`, so an env that also advanced
+      that counter would end every wrapped episode at half its length. Under that wrapper its
+      own `truncation` replaces the one set here.
     * `State.info["diverged"]` is 1.0 when the physics state went non-finite or huge (C MuJoCo's
       "NaN, Inf or huge value" test: any |qpos|, |qvel| or |qacc| > 1e10), or the reward is not
       finite (a non-finite action). MJX has no automatic
@@ -322,7 +326,7 @@ class MjxLocomotionEnv(Env):
         zero = jnp.zeros((), self._dtype)
         metrics = {k: zero for k in self.rules.info_keys() if k != "reward"}
         metrics.update(self.rules.reset_info(jnp, data.qpos))
-        info = {"steps": zero, "truncation": zero, "diverged": zero}
+        info = {"elapsed_steps": zero, "truncation": zero, "diverged": zero}
         if self._warp is not None:
             info["overflow"] = zero
         return State(
@@ -367,10 +371,10 @@ class MjxLocomotionEnv(Env):
         reward = keep(terms.pop("reward").astype(self._dtype), zero)
         metrics = {**state.metrics}
         metrics.update({k: keep(v.astype(self._dtype), zero) for k, v in terms.items()})
-        steps = state.info["steps"] + 1
+        steps = state.info["elapsed_steps"] + 1
         info = {
             **state.info,
-            "steps": steps,
+            "elapsed_steps": steps,
             "truncation": (steps >= self.max_episode_steps).astype(steps.dtype),
             "diverged": diverged.astype(self._dtype),
         }

@@ -241,7 +241,7 @@ def check(name: str, precision: str, **solver: Any) -> dict[str, Any]:
     out["done_vs_rules_mismatch"] = int((done[:k] != rules_done).sum())
     out["metric_keys_reset"] = sorted(state0.metrics)
     out["metric_keys_step"] = sorted(state1.metrics)
-    out["info_steps"] = sorted(set(np.asarray(state1.info["steps"]).tolist()))
+    out["info_steps"] = sorted(set(np.asarray(state1.info["elapsed_steps"]).tolist()))
     out["info_truncation_max"] = float(np.asarray(state1.info["truncation"]).max())
     out["diverged_oracle_lanes"] = int(np.asarray(state1.info["diverged"][:k]).sum())
     if "overflow" in state1.info:  # MuJoCo Warp: lanes whose step overflowed a buffer

@@ -1,12 +1,14 @@
 """Set-up of the test suite, and shared fixtures (grown genomes).
 
-Two things keep the suite's wall time near its CPU time on a small machine:
+What keeps the suite's CPU time low and its wall time near it on a small machine:
 
 * One persistent JAX compilation cache for the test run, in a fresh temporary directory that
   every test process shares (the pytest process, CLI subprocesses, notebook kernels, the
   environment jobs): a program that several processes compile, such as a toy task's rollout
   in each CLI run of the same shape, is compiled once. A fresh directory per test run means no
   test ever reads a program compiled by an earlier version of the code.
+* One MuJoCo Warp kernel cache for the test run (`WARP_CACHE_PATH`), fresh like the JAX cache,
+  so a run here compiles Warp's kernels once, as a run on a new machine does.
 * The environment jobs (`tests/_envs_jobs.py`: MJX compiles of the three tasks, minutes of CPU)
   start as soon as collection selects a test that needs one, at the lowest CPU priority, and
   those tests run last: the jobs use the CPU the other tests leave idle, and the other tests,
@@ -30,6 +32,8 @@ _CACHE_DIR = tempfile.mkdtemp(prefix="mbeann-jax-tests-xla-")
 for _name in ("MBEANN_JAX_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR"):
     os.environ[_name] = _CACHE_DIR
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+_WARP_CACHE_DIR = tempfile.mkdtemp(prefix="mbeann-jax-tests-warp-")
+os.environ["WARP_CACHE_PATH"] = _WARP_CACHE_DIR
 if "jax" in sys.modules:  # imported before this file (a plugin): configure it directly
     sys.modules["jax"].config.update("jax_compilation_cache_dir", _CACHE_DIR)
     sys.modules["jax"].config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -55,7 +59,10 @@ def pytest_collection_finish(session: pytest.Session) -> None:
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
-    shutil.rmtree(_CACHE_DIR, ignore_errors=True)
+    if "_envs_jobs" in sys.modules:  # a run that ended early leaves no job running
+        sys.modules["_envs_jobs"].stop_all()
+    for path in (_CACHE_DIR, _WARP_CACHE_DIR):
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def grow_genomes(

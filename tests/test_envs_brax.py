@@ -35,7 +35,9 @@ def test_brax_training_wrappers_keep_structure() -> None:
 def test_brax_es_trainer_runs() -> None:
     res = _envs_jobs.result("es")
     assert res["action_shape"] == [6]
-    # Evaluated before and after one epoch: 4 antithetic pairs (8 episodes) x 8 steps each.
-    assert [steps for steps, _ in res["progress"]] == [0, 2 * 4 * 8]
-    rewards = [r for _, r in res["progress"]]
-    assert all(abs(r) < 1e3 for r in rewards)  # finite, sane 8-step HalfCheetah returns
+    # One epoch, evaluated once: 4 antithetic pairs (8 episodes) of 8 steps each. brax counts
+    # the steps its EpisodeWrapper keeps alive, so an env that advanced `info["steps"]` itself
+    # (ending each wrapped episode at half its length) would report 32.
+    [(steps, reward)] = res["progress"]
+    assert steps == 2 * 4 * 8
+    assert abs(reward) < 1e3  # a finite, sane 8-step HalfCheetah return

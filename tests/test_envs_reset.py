@@ -73,7 +73,7 @@ def test_interface_and_state_structure(name: str, made: dict) -> None:
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(after), strict=True):
         assert (a.shape, a.dtype) == (b.shape, b.dtype)
     assert set(state.metrics) == set(rules.info_keys()) - {"reward"}
-    assert set(state.info) == {"steps", "truncation", "diverged"}
+    assert set(state.info) == {"elapsed_steps", "truncation", "diverged"}
     assert state.obs.shape == (rules.spec.observation_size,) and state.obs.dtype == jnp.float32
     vstate = jax.eval_shape(jax.vmap(env.reset), jax.random.split(jax.random.PRNGKey(0), 5))
     assert vstate.obs.shape == (5, env.observation_size) and vstate.done.shape == (5,)
