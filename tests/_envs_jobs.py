@@ -126,6 +126,11 @@ class _Job:
         self.returncode = self.proc.returncode
         self.ended.set()
 
+    def start_in_background(self) -> None:
+        """Start the process and wait for it in a thread (`ended` tells when it is done)."""
+        self.start()
+        threading.Thread(target=self.finish, daemon=True).start()
+
 
 _JOBS: dict[Key, _Job] = {}
 _RESULTS: dict[Key, dict[str, Any]] = {}
@@ -135,8 +140,7 @@ def _after(first: _Job, then: list[_Job]) -> None:
     first.start()
     first.finish()
     for job in then:
-        job.start()
-        threading.Thread(target=job.finish, daemon=True).start()
+        job.start_in_background()
 
 
 def start_all() -> None:
@@ -150,8 +154,7 @@ def start_all() -> None:
         _JOBS[("parity", task, "float64", "jax")] = _Job([oracle, task, "float64"], x64=True)
     _JOBS[("es",)] = _Job(["-c", _ES_CODE], optimize=False)
     for job in _JOBS.values():
-        job.start()
-        threading.Thread(target=job.finish, daemon=True).start()
+        job.start_in_background()
     warp_jobs = {
         ("parity", task, "float32", "warp"): _Job([oracle, task, "float32", warp]) for task in TASKS
     }
