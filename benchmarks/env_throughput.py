@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_model, warp_version  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TASKS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -73,7 +73,7 @@ def machine_info() -> dict[str, Any]:
         "mujoco": mujoco.__version__,
         "mujoco_mjx": getattr(mjx, "__version__", None) or _dist_version("mujoco-mjx"),
         "gymnasium": gymnasium.__version__,
-        "warp": _dist_version("warp-lang"),
+        "warp": warp_version(),
         "jax_enable_x64": bool(jax.config.read("jax_enable_x64")),
         "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }

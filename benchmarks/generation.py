@@ -69,7 +69,7 @@ from mbeann_jax.runs.evolution import run_generations_together
 from mbeann_jax.settings.config import PAPER_TASKS
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_model, warp_version  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -88,18 +88,9 @@ def _machine() -> dict[str, Any]:
         "jax": jax.__version__,
         "mujoco": mujoco.__version__,
         "numpy": np.__version__,
-        "warp": _warp_version(),
+        "warp": warp_version(),
         "precision": "float32",
     }
-
-
-def _warp_version() -> str | None:
-    from importlib import metadata
-
-    try:
-        return metadata.version("warp-lang")
-    except metadata.PackageNotFoundError:
-        return None
 
 
 def bare_rollout_rate(env: Any, batch: int, steps: int, repeats: int = 2) -> dict[str, float]:

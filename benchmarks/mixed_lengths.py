@@ -132,6 +132,9 @@ def row(task, which, source, evaluator, result, seconds, compile_s) -> dict[str,
         "genome_source": source,
         "evaluator": evaluator.name,
         "slots": int(evaluator.slots),
+        "physics": evaluator.ev.physics,
+        "solver_iterations": getattr(evaluator.ev.env, "solver_iterations", None),
+        "env_options": evaluator.ev.spec.env_options,
         "episodes": len(lengths),
         "taken_env_steps": taken,
         "executed_env_steps": executed,
@@ -166,13 +169,23 @@ def measure(
     repeats: int,
     verbose: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    physics: str = "auto",
+    env_options: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """The rows of one task: for every set, the lockstep batch, then the queue per slot count.
 
     ``on_row`` is called with each row as soon as it is measured (the record is written row by
     row, so a run stopped part-way keeps every row it measured).
     """
-    base = EvalSpec(task, backend="mjx", episode_steps=steps, obs_clip=None, chunk_steps=chunk)
+    base = EvalSpec(
+        task,
+        backend="mjx",
+        episode_steps=steps,
+        obs_clip=None,
+        chunk_steps=chunk,
+        physics=physics,
+        env_options=dict(env_options or {}),
+    )
     lock = _Way("lockstep", 0, base.replace(slots=episodes))
     lock.slots = lock.ev.padded_batch(episodes)
     ways = [lock]
@@ -264,6 +277,8 @@ def run(
     command: str | None = None,
     verbose: bool = True,
     append: bool = False,
+    physics: str = "auto",
+    env_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Measure every task and write the JSON record and the markdown table (after each task).
 
@@ -282,6 +297,9 @@ def run(
         verbose: print every row.
         append: add the rows to those of an existing record of the same tag (its command
             becomes one of ``commands``), e.g. a task measured at another size.
+        physics: the MJX physics (``"auto"``, ``"jax"``, ``"warp"``).
+        env_options: further ``envs.make`` options of every evaluator (e.g. Warp's
+            ``graph_mode``).
 
     Returns:
         The record written.
@@ -341,7 +359,20 @@ def run(
         (out / f"mixed_lengths_{tag}.md").write_text(md)
 
     for task in tasks:
-        measure(task, sets, episodes, slots, steps, chunk_steps, seed, repeats, verbose, save)
+        measure(
+            task,
+            sets,
+            episodes,
+            slots,
+            steps,
+            chunk_steps,
+            seed,
+            repeats,
+            verbose,
+            save,
+            physics=physics,
+            env_options=env_options,
+        )
     if verbose:
         print(table(record["rows"]))
     return record
@@ -360,6 +391,8 @@ def main() -> None:
     ap.add_argument("--tag", default=None, help="result name (default: cpu or the device kind)")
     ap.add_argument("--out-dir", default=None, help="default benchmarks/results")
     ap.add_argument("--append", action="store_true", help="add rows to the existing record")
+    ap.add_argument("--physics", default="auto", help="MJX physics: auto, jax or warp")
+    ap.add_argument("--env-options", default="{}", help="JSON envs.make options")
     args = ap.parse_args()
     try:
         run(
@@ -375,6 +408,8 @@ def main() -> None:
             out_dir=args.out_dir,
             command="python benchmarks/mixed_lengths.py " + " ".join(sys.argv[1:]),
             append=args.append,
+            physics=args.physics,
+            env_options=json.loads(args.env_options),
         )
     except ValueError as e:
         ap.error(str(e))

@@ -49,6 +49,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 from typing import Any
 
@@ -81,6 +82,10 @@ __all__ = [
 # ~1e-5 in float32 (tests/test_envs_parity.py); 1 iteration does not.
 DEFAULT_SOLVER_ITERATIONS = 4
 DEFAULT_LS_ITERATIONS = 8
+# MuJoCo Warp's Newton solver can need more iterations than MJX's in a step where a contact
+# begins (a HalfCheetah state in envs.parity.HARD_STATES needs 5 where C MuJoCo needs 2; at 4
+# its reward is 1.2e-3 off): its default cap is 8, and it stops as soon as it has converged.
+WARP_SOLVER_ITERATIONS = 8
 # C MuJoCo's mjMAXVAL: a |qpos|, |qvel| or |qacc| above it counts as a diverged simulation.
 MAX_VALUE = 1e10
 _PRECISIONS = ("float32", "float64")
@@ -97,8 +102,13 @@ ENV_OPTIONS = (
     "nconmax",
     "njmax",
     "on_overflow",
+    "graph_mode",
 )
 _ON_OVERFLOW = ("raise", "terminate")
+# How MuJoCo Warp's calls use CUDA graphs (MJX's `GraphMode`): "warp" captures one graph per
+# set of buffer addresses and replays it (a bounded cache), "warp_staged" one graph that
+# copies through staging buffers, "jax" leaves the capture to XLA, "none" launches kernels.
+GRAPH_MODES = ("warp", "warp_staged", "jax", "none")
 
 # MuJoCo Warp's fixed buffers, per world: (nconmax contacts, njmax constraint rows).
 # benchmarks/warp_capacity.py (results/warp_capacity.json) measured the counts after every
@@ -117,13 +127,30 @@ WARP_CAPACITY = {
 }
 
 
+def full_float32_matmuls(fn: Any) -> Any:
+    """Trace `fn` with JAX's matrix products at full float32 precision ("highest").
+
+    On NVIDIA GPUs JAX's default precision runs float32 matrix products as TF32 (a 10-bit
+    mantissa), which moves MJX's physics off C MuJoCo by up to 1e-1 in a state after one step;
+    the CPU always computes them in full. The setting is applied while the physics is traced,
+    so it holds for the env's own computations only, not for the caller's JAX code.
+    """
+
+    @functools.wraps(fn)
+    def traced(*args: Any, **kwargs: Any) -> Any:
+        with jax.default_matmul_precision("highest"):
+            return fn(*args, **kwargs)
+
+    return traced
+
+
 class MjxLocomotionEnv(Env):
     """A Gymnasium v5 locomotion task on MJX, with brax's `Env` interface.
 
     Args:
         name: "HalfCheetah-v5", "Hopper-v5" or "Walker2d-v5".
-        solver_iterations: Newton solver iterations (default `DEFAULT_SOLVER_ITERATIONS`;
-            Gymnasium's model uses 100).
+        solver_iterations: Newton solver iterations (default `DEFAULT_SOLVER_ITERATIONS`,
+            `WARP_SOLVER_ITERATIONS` with impl="warp"; Gymnasium's model uses 100).
         ls_iterations: line-search iterations (default `DEFAULT_LS_ITERATIONS`; Gymnasium 50).
         precision: "float32" (default) or "float64" for validation; float64 needs
             `jax.config.update("jax_enable_x64", True)` (or `JAX_ENABLE_X64=1`) first, and
@@ -137,6 +164,8 @@ class MjxLocomotionEnv(Env):
         nconmax: Warp only: contacts per world (default `WARP_CAPACITY[name][0]`); the
             contact buffer of a batch of B worlds holds B * nconmax.
         njmax: Warp only: constraint rows per world (default `WARP_CAPACITY[name][1]`).
+        graph_mode: Warp only: how its calls use CUDA graphs, one of `GRAPH_MODES` (default:
+            MJX's choice, "warp" on a GPU and "jax" on the CPU).
         on_overflow: Warp only: what a step does when a buffer overflowed (MuJoCo Warp then
             drops contacts or constraints): "raise" (default) stops the computation with
             a `WarpCapacityError` message (raised on the host through a callback, as a
@@ -166,6 +195,7 @@ class MjxLocomotionEnv(Env):
         nconmax: int | None = None,
         njmax: int | None = None,
         on_overflow: str | None = None,
+        graph_mode: str | None = None,
         **task_kwargs: Any,
     ) -> None:
         known = task_options(name)  # validates the name
@@ -184,7 +214,12 @@ class MjxLocomotionEnv(Env):
         self.impl = "jax" if impl is None else impl
         if self.impl not in IMPLS:
             raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
-        warp_only = {"nconmax": nconmax, "njmax": njmax, "on_overflow": on_overflow}
+        warp_only = {
+            "nconmax": nconmax,
+            "njmax": njmax,
+            "on_overflow": on_overflow,
+            "graph_mode": graph_mode,
+        }
         if self.impl != "warp" and any(v is not None for v in warp_only.values()):
             given = ", ".join(k for k, v in warp_only.items() if v is not None)
             raise ValueError(f"{given}: only for impl='warp' (MuJoCo Warp's buffers)")
@@ -203,9 +238,11 @@ class MjxLocomotionEnv(Env):
             )
         self.precision = precision
         self._dtype = jnp.float64 if precision == "float64" else jnp.float32
-        self.solver_iterations = int(
-            DEFAULT_SOLVER_ITERATIONS if solver_iterations is None else solver_iterations
-        )
+        if solver_iterations is None:
+            solver_iterations = (
+                WARP_SOLVER_ITERATIONS if self.impl == "warp" else DEFAULT_SOLVER_ITERATIONS
+            )
+        self.solver_iterations = int(solver_iterations)
         self.ls_iterations = int(DEFAULT_LS_ITERATIONS if ls_iterations is None else ls_iterations)
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError(
@@ -233,12 +270,17 @@ class MjxLocomotionEnv(Env):
             self.on_overflow = "raise" if on_overflow is None else on_overflow
             if self.on_overflow not in _ON_OVERFLOW:
                 raise ValueError(f"on_overflow must be one of {_ON_OVERFLOW}, got {on_overflow!r}")
-            self._warp = _WarpPhysics(self.spec.name, mj_model, self.nconmax, self.njmax)
+            self.graph_mode = graph_mode
+            if graph_mode is not None and graph_mode not in GRAPH_MODES:
+                raise ValueError(f"graph_mode must be one of {GRAPH_MODES}, got {graph_mode!r}")
+            self._warp = _WarpPhysics(
+                self.spec.name, mj_model, self.nconmax, self.njmax, self.graph_mode
+            )
             self.sys = self._warp.sys
             self._data0 = self._warp.data0
         else:
             self.nconmax = self.njmax = None
-            self.on_overflow = None
+            self.on_overflow = self.graph_mode = None
             self.sys = mjx.put_model(mj_model, impl="jax")
             self._data0 = mjx.make_data(self.sys, impl="jax")  # mj_resetData: qpos0, zeros
         self.dt = self.rules.dt
@@ -297,6 +339,7 @@ class MjxLocomotionEnv(Env):
             qvel_unit = jax.random.uniform(key_qvel, (self.spec.nv,), self._dtype)
         return self.rules.reset_from_noise(jnp, qpos_unit, qvel_unit)
 
+    @full_float32_matmuls
     def reset_to(self, qpos: jax.Array, qvel: jax.Array) -> State:
         """Return the `State` of Gymnasium's `reset` followed by `set_state(qpos, qvel)`.
 
@@ -333,6 +376,7 @@ class MjxLocomotionEnv(Env):
             pipeline_state=data, obs=obs, reward=zero, done=zero, metrics=metrics, info=info
         )
 
+    @full_float32_matmuls
     def step(self, state: State, action: jax.Array) -> State:
         """Apply `action` for `frame_skip` physics steps and score the step as Gymnasium does.
 
@@ -500,7 +544,14 @@ class _WarpPhysics:
     detection rewrites it at every physics step before anything reads it.
     """
 
-    def __init__(self, task: str, mj_model: mujoco.MjModel, nconmax: int, njmax: int) -> None:
+    def __init__(
+        self,
+        task: str,
+        mj_model: mujoco.MjModel,
+        nconmax: int,
+        njmax: int,
+        graph_mode: str | None,
+    ) -> None:
         try:
             import warp
         except ImportError as e:
@@ -519,7 +570,8 @@ class _WarpPhysics:
         self.capacity_bits = int(
             OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
         )
-        sys = mjx.put_model(mj_model, impl="warp")
+        mode = None if graph_mode is None else getattr(mjxw_types.GraphMode, graph_mode.upper())
+        sys = mjx.put_model(mj_model, impl="warp", graph_mode=mode)
         # No kernel printf per overflowing world and step: overflows are checked here.
         self.sys = sys.replace(opt=sys.opt.replace(_impl=sys.opt._impl.replace(warn_overflow=0)))
         data = mjx.make_data(mj_model, impl="warp", naconmax=nconmax, njmax=njmax)

@@ -28,10 +28,12 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import threading
 from collections.abc import Iterator
 
 LOGGER = logging.getLogger("mbeann_jax.envs")
 """The logger of the physics libraries' messages (a child of the library's ``mbeann_jax``)."""
+_WARNING_HANDLER_LOCK = threading.RLock()
 
 
 @contextlib.contextmanager
@@ -58,6 +60,11 @@ def output_to_log(source: str) -> Iterator[None]:
 def mujoco_warnings_to_log(source: str) -> Iterator[None]:
     """Route MuJoCo's warnings inside the block to :data:`LOGGER` (no terminal, no log file).
 
+    MuJoCo has one warning handler per process, so the blocks of concurrent threads (envs
+    built in compile threads) run one at a time: otherwise one thread's exit would put back
+    a handler another thread is still being called through, and its warnings would reach
+    the terminal or a handler already gone.
+
     Args:
         source: what raised them, for the log record (e.g. the model file).
 
@@ -67,14 +74,15 @@ def mujoco_warnings_to_log(source: str) -> Iterator[None]:
     import mujoco
 
     caught: list[str] = []
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(caught.append)
-    try:
-        yield
-    finally:
-        mujoco.set_mju_user_warning(previous)  # None restores MuJoCo's default handler
-        for message in caught:
-            LOGGER.info("MuJoCo warning (%s): %s", source, message.strip())
+    with _WARNING_HANDLER_LOCK:  # one process-wide handler: threads take turns
+        previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(caught.append)
+        try:
+            yield
+        finally:
+            mujoco.set_mju_user_warning(previous)  # None restores MuJoCo's default handler
+    for message in caught:
+        LOGGER.info("MuJoCo warning (%s): %s", source, message.strip())
 
 
 @contextlib.contextmanager

@@ -1,10 +1,10 @@
 """Gymnasium oracle and MJX check jobs for the environment tests.
 
-`collect_transitions` plays real `gymnasium.make(name)` episodes with random and structured
-(sinusoidal, bang-bang, out-of-range) actions and records, for every visited state, what
-Gymnasium returns when stepped from it after `reset` + `set_state` (the zero solver warm start
-that `env.reset_to` also has). `gym_episodes` plays fixed open-loop action sequences from
-seeded resets.
+`collect_transitions` takes the parity states of `envs.parity` (real `gymnasium.make(name)`
+episodes with random and structured actions; states whose step makes or breaks a contact; the
+task's known hard states) with what Gymnasium returns when stepped from each after `reset` +
+`set_state` (the zero solver warm start that `env.reset_to` also has). `gym_episodes` plays
+fixed open-loop action sequences from seeded resets.
 
 `check(name, precision, **options)` is one test job (options: env options such as
 `impl="warp"` or the solver iterations): it compiles ONE vmapped `reset_to` and ONE vmapped
@@ -23,7 +23,6 @@ import time
 from typing import Any
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 
 TERMS = (
@@ -36,62 +35,19 @@ TERMS = (
     "z_distance_from_origin",
 )
 N_STATES = 200
+N_CONTACT = 40
 N_DIVERGENT = 4
 EPISODE_STEPS = 100
 EPISODE_NUDGE = 1e-12
 
 
-def _action(kind: str, rng: np.random.Generator, t: int, nu: int) -> np.ndarray:
-    if kind == "random":
-        a = rng.uniform(-1.0, 1.0, nu)
-    elif kind == "wide":  # beyond the control range: MuJoCo clamps, the cost does not
-        a = rng.uniform(-1.5, 1.5, nu)
-    elif kind == "sine":
-        a = np.sin(0.3 * t + 0.7 * np.arange(nu))
-    elif kind == "bang":
-        a = np.where(((t // 5 + np.arange(nu)) % 2) == 0, 1.0, -1.0)
-    else:
-        raise ValueError(f"unknown action kind {kind!r}")
-    return a.astype(np.float32).astype(np.float64)  # representable in both precisions
+def collect_transitions(name: str) -> dict[str, np.ndarray]:
+    """The parity states of a task: `N_STATES` consecutive trajectory states, `N_CONTACT`
+    states whose step makes or breaks a contact, and the task's known hard states
+    (`envs.parity.collect_transitions`)."""
+    from mbeann_jax.envs.parity import collect_transitions as collect
 
-
-def collect_transitions(name: str, n: int = N_STATES, seed: int = 0) -> dict[str, np.ndarray]:
-    """Record `n` one-step transitions from states on real Gymnasium trajectories.
-
-    Args:
-        name: the Gymnasium id.
-        n: number of transitions.
-        seed: seed of the episodes and actions.
-
-    Returns:
-        Arrays with leading dim n: "qpos", "qvel", "action", "obs0" (Gymnasium's observation
-        after `set_state(qpos, qvel)`), the oracle's "obs", "terminated" and every info term
-        it reports.
-    """
-    rng = np.random.default_rng(seed)
-    play, probe = gym.make(name).unwrapped, gym.make(name).unwrapped
-    kinds = ("random", "wide", "sine", "bang")
-    rec: dict[str, list[Any]] = {}
-    episode, t = 0, 0
-    play.reset(seed=seed)
-    probe.reset(seed=seed)
-    while len(rec.get("qpos", [])) < n:
-        action = _action(kinds[episode % len(kinds)], rng, t, play.model.nu)
-        qpos, qvel = play.data.qpos.copy(), play.data.qvel.copy()
-        mujoco.mj_resetData(probe.model, probe.data)
-        probe.set_state(qpos, qvel)
-        obs0 = probe._get_obs()
-        obs, reward, terminated, _, info = probe.step(action)
-        row = {"qpos": qpos, "qvel": qvel, "action": action, "obs0": obs0, "obs": obs}
-        row.update(reward=reward, terminated=terminated, **info)
-        for k, v in row.items():
-            rec.setdefault(k, []).append(np.asarray(v))
-        _, _, term, _, _ = play.step(action)
-        t += 1
-        if term or t >= 120:  # short episodes keep the states varied
-            episode, t = episode + 1, 0
-            play.reset(seed=seed + episode)
-    return {k: np.stack(v) for k, v in rec.items()}
+    return collect(name, N_STATES, seed=0, contact_changes=N_CONTACT, hard=True)
 
 
 def episode_actions(name: str, nu: int, steps: int = EPISODE_STEPS) -> np.ndarray:
@@ -215,7 +171,7 @@ def check(name: str, precision: str, **solver: Any) -> dict[str, Any]:
     state1 = jax.block_until_ready(step_fn(state0, action_b))
     timings["run_step_s"] = time.perf_counter() - t0
 
-    k = N_STATES
+    k = len(data["qpos"])
     out: dict[str, Any] = {"name": name, "precision": precision, "impl": env.impl, **timings}
     out["obs0_rel"] = float(_rel(np.asarray(state0.obs[:k]), data["obs0"]).max())
     out["obs0_abs"] = float(np.abs(np.asarray(state0.obs[:k], np.float64) - data["obs0"]).max())
@@ -224,7 +180,10 @@ def check(name: str, precision: str, **solver: Any) -> dict[str, Any]:
     # Float32 rounding in contact scales with the component's magnitude over the batch.
     scale = np.maximum(np.sqrt(np.mean(data["obs"] ** 2, axis=0)), 1.0)
     obs_err = np.abs(np.asarray(state1.obs[:k], np.float64) - data["obs"])
-    out["obs_rel_scaled"] = float((obs_err / np.maximum(np.abs(data["obs"]), scale)).max())
+    scaled = obs_err / np.maximum(np.abs(data["obs"]), scale)
+    out["obs_rel_scaled"] = float(scaled[:N_STATES].max())  # consecutive trajectory states
+    out["obs_rel_scaled_contact"] = float(scaled[N_STATES:].max())  # contact changes, hard
+    out["contact_change_lanes"] = int(data["contact_change"][N_STATES:].sum())
     out["abs"] = {}
     for term in TERMS:
         if term in data:

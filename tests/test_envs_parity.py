@@ -1,12 +1,14 @@
 """One-step and episode parity of the MJX tasks with the real `gymnasium.make(...)` tasks.
 
-Each (task, precision, impl) is one subprocess job (`tests/_envs_jobs.py`): 200 states taken
-on real Gymnasium trajectories (random, out-of-range, sinusoidal and bang-bang actions) go
-through ONE vmapped, jitted `reset_to` and ONE vmapped, jitted `step`, with the DEFAULT solver
-(4 / 8 iterations; Gymnasium's model runs 100 / 50), and are compared with Gymnasium stepped
-from the same states: MJX's JAX physics in both precisions, and MuJoCo Warp (`impl="warp"`,
-float32 only) with the same float32 tolerances and the same termination. Float64 also replays
-204 open-loop episodes through the same compiled step.
+Each (task, precision, impl) is one subprocess job (`tests/_envs_jobs.py`): 240 states taken
+on real Gymnasium trajectories (random, out-of-range, sinusoidal and bang-bang actions; 40 of
+them states whose step makes or breaks a contact) and the task's known hard states
+(`envs.parity.HARD_STATES`) go through ONE vmapped, jitted `reset_to` and ONE vmapped, jitted
+`step`, with the DEFAULT solver (MJX's JAX physics 4 / 8 iterations, MuJoCo Warp 8 / 8;
+Gymnasium's model runs 100 / 50), and are compared with Gymnasium stepped from the same
+states: MJX's JAX physics in both precisions, and MuJoCo Warp (`impl="warp"`, float32 only)
+with the same float32 tolerances and the same termination. Float64 also replays the same
+number of open-loop episodes (plus four) through the same compiled step.
 """
 
 from __future__ import annotations
@@ -43,6 +45,11 @@ def test_one_step_observation_and_termination(task: str, precision: str, impl: s
     # Relative to max(|x|, RMS of that component over the 200 states, 1): float32 contact
     # rounding scales with the component's magnitude (see the report for the plain metric).
     assert res["obs_rel_scaled"] <= 1e-4
+    # Where a contact begins or ends, float32 rounding moves the velocities more (MJX's JAX
+    # physics reaches 1.3e-4 on HalfCheetah); a solver stopped short of convergence is off by
+    # percents there (MuJoCo Warp at 4 iterations: 2.4e-2 on envs.parity.HARD_STATES).
+    assert res["contact_change_lanes"] >= 40
+    assert res["obs_rel_scaled_contact"] <= (1e-6 if precision == "float64" else 1e-3)
     if precision == "float64":
         assert res["obs_rel"] <= 1e-6
     assert res["terminated_mismatch"] == 0

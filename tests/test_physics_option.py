@@ -12,10 +12,113 @@ from mbeann_jax.evaluation.mjx import MJXEvaluator
 
 def test_physics_setting_default_and_validation() -> None:
     cfg = presets.paper("Hopper-v5", "mbeann", population=8)
-    assert cfg.physics == "jax" and cfg.eval_spec().physics == "jax"
+    assert cfg.physics == "auto" and cfg.eval_spec().physics == "auto"
+    mjx_spec = cfg.replace(backend="mjx").eval_spec()
+    assert mjx_spec.resolved_physics == "jax"  # this CPU
     assert cfg.replace(physics="warp").eval_spec().physics == "warp"
     with pytest.raises(ValueError, match="unknown physics 'cuda'; choose one of"):
         cfg.replace(physics="cuda")
+    # A record written before the setting existed ran MJX's JAX physics, and reads back so.
+    record = {k: v for k, v in cfg.to_json().items() if k != "physics"}
+    assert type(cfg).from_json(record).physics == "jax"
+    assert type(cfg).from_json(cfg.to_json()).physics == "auto"
+
+
+class _FakeGPU:
+    platform = "gpu"
+    device_kind = "NVIDIA H100 80GB HBM3"
+
+
+def test_auto_physics_is_warp_on_an_nvidia_gpu_with_warp_lang(monkeypatch, caplog) -> None:
+    import importlib.util
+    import logging
+
+    import jax
+
+    from mbeann_jax.evaluation import interface
+
+    assert interface.resolve_physics("auto", "Hopper-v5") == "jax"  # the CPU
+    assert interface.resolve_physics("warp", "Hopper-v5") == "warp"
+    monkeypatch.setattr(jax, "devices", lambda *a: [_FakeGPU()])
+    monkeypatch.setattr(interface, "_PHYSICS_SAID", set())
+    caplog.set_level(logging.INFO, logger="mbeann_jax.evaluation")
+    assert interface.resolve_physics("auto", "Hopper-v5") == "warp"
+    assert interface.resolve_physics("auto", "PointReach-v0") == "jax"  # no MuJoCo model
+    cfg = presets.paper("Hopper-v5", "mbeann", population=8, backend="mjx")
+    assert cfg.resolved().physics == "warp" and cfg.physics == "auto"
+    assert cfg.replace(physics="jax").resolved().physics == "jax"
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "warp" else real_find_spec(n, *a)
+    )
+    assert interface.resolve_physics("auto", "Walker2d-v5") == "jax"
+    said = [r.getMessage() for r in caplog.records]
+    assert said == [
+        "physics auto: MuJoCo Warp on NVIDIA H100 80GB HBM3",
+        "physics auto: MJX's JAX physics on NVIDIA H100 80GB HBM3: warp-lang is not installed "
+        "(pip install 'mbeann-jax[gpu]' runs MuJoCo Warp, several times faster)",
+    ]
+    assert interface.resolve_physics("auto", "Walker2d-v5") == "jax"
+    assert len(caplog.records) == 2  # said once per process
+
+
+def test_a_run_records_the_physics_it_resolved_to(tmp_path) -> None:
+    import json
+
+    from mbeann_jax import resume, run
+
+    cfg = presets.paper(
+        "Hopper-v5", "mbeann", population=4, generations=2, episode_steps=5, backend="mujoco"
+    )
+    out = tmp_path / "r"
+    history = run(cfg, trials=1, seed=0, out=out, callback=lambda generation: True)
+    saved = json.loads((out / "config.json").read_text())["config"]
+    assert cfg.physics == "auto" and saved["physics"] == "jax"
+    resumed = resume(out)  # the recorded physics, not "auto" again
+    assert len(resumed.rows) == 2 and history.rows[0] == resumed.rows[0]
+    assert run(cfg, trials=1, seed=0, out=out, resume=True).rows == resumed.rows
+
+
+def _dot_precisions(jaxpr) -> list:
+    """The precision of every dot_general in a jaxpr and its sub-jaxprs."""
+    import jax
+
+    found = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            found.append(eqn.params["precision"])
+        for sub in jax.core.subjaxprs(eqn) if hasattr(jax.core, "subjaxprs") else ():
+            found += _dot_precisions(sub)
+        for v in eqn.params.values():
+            inner = getattr(v, "jaxpr", None)
+            if inner is not None and hasattr(inner, "eqns"):
+                found += _dot_precisions(inner)
+            elif hasattr(v, "eqns"):
+                found += _dot_precisions(v)
+    return found
+
+
+def test_physics_traces_at_full_float32_precision() -> None:
+    """On NVIDIA GPUs JAX's default float32 matmul is TF32; the physics asks for full float32
+    while it is traced, and leaves the caller's own code alone (the network's sums are
+    element-wise products in a fixed order, no matrix product)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mbeann_jax import envs
+
+    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+    env = envs.make("Hopper-v5")
+    state = jax.eval_shape(env.reset, jax.ShapeDtypeStruct((2,), jnp.uint32))
+    action = jnp.zeros(env.action_size)
+    step = jax.make_jaxpr(env.step)(state, action).jaxpr
+    reset = jax.make_jaxpr(env.reset_to)(jnp.zeros(6), jnp.zeros(6)).jaxpr
+    for jaxpr in (step, reset):
+        precisions = _dot_precisions(jaxpr)
+        assert precisions and all(p == highest for p in precisions), set(precisions)
+    # the caller's own matrix products keep JAX's default
+    mine = jax.make_jaxpr(lambda a: a @ a)(jnp.ones((2, 2))).jaxpr
+    assert _dot_precisions(mine) == [None]
 
 
 def test_physics_is_part_of_the_mjx_evaluator_key_only() -> None:

@@ -57,7 +57,9 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import importlib.util
 import json
+import logging
 import math
 from collections.abc import Sequence
 from typing import Any, Protocol
@@ -75,8 +77,9 @@ BACKENDS: dict[str, str] = {
 
 BACKEND_NAMES: tuple[str, ...] = ("auto", *BACKENDS)
 
-PHYSICS: tuple[str, ...] = ("jax", "warp")
-"""The MJX backend's physics implementations (``envs.make(..., impl=...)``)."""
+PHYSICS: tuple[str, ...] = ("auto", "jax", "warp")
+"""The MJX backend's physics settings: ``"auto"`` (:func:`resolve_physics`) or an implementation
+of ``envs.make(..., impl=...)``."""
 
 TOY_TASKS: tuple[str, ...] = ("PointReach-v0",)
 PAPER_TASKS: tuple[str, ...] = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -169,9 +172,10 @@ class EvalSpec:
             episode queue, the steps between two refills of the slots).
         devices: MJX: how many local devices the batch is sharded over (None: all).
         threads: native: simulation threads (None: all cores).
-        physics: MJX: the physics implementation, ``"jax"`` (MJX's JAX code) or ``"warp"``
-            (MuJoCo Warp's kernels, the optional ``warp`` extra; ``envs.make(..., impl=...)``);
-            the native backend always runs MuJoCo's C physics.
+        physics: MJX: the physics implementation, ``"jax"`` (MJX's JAX code), ``"warp"``
+            (MuJoCo Warp's kernels, the optional ``warp`` extra; ``envs.make(..., impl=...)``)
+            or ``"auto"``: Warp on an NVIDIA GPU where warp-lang is installed, else JAX
+            (:func:`resolve_physics`); the native backend always runs MuJoCo's C physics.
         slots: MJX: S, the episodes stepped at once, in total over the devices (each device
             runs its own queue with S / devices slots). None: chosen per call, lockstep for a
             task whose episodes never terminate early (HalfCheetah), else
@@ -204,7 +208,7 @@ class EvalSpec:
     chunk_steps: int = 50
     devices: int | None = None
     threads: int | None = None
-    physics: str = "jax"
+    physics: str = "auto"
     slots: int | None = None
 
     def __post_init__(self) -> None:
@@ -237,6 +241,13 @@ class EvalSpec:
         """The concrete backend (``"auto"`` resolved, :func:`resolve_backend`)."""
         return resolve_backend(self.backend, self.task)
 
+    @property
+    def resolved_physics(self) -> str | None:
+        """The MJX physics implementation (``"auto"`` resolved); None off the MJX backend."""
+        if self.resolved_backend != "mjx":
+            return None
+        return resolve_physics(self.physics, self.task)
+
     def _settings(self) -> dict[str, Any]:
         name = self.resolved_backend
         return {
@@ -246,7 +257,7 @@ class EvalSpec:
             "chunk_steps": self.chunk_steps,
             "obs_clip": self.obs_clip,
             "devices": self.devices if name == "mjx" else None,
-            "physics": self.physics if name == "mjx" else None,
+            "physics": self.resolved_physics,
             "slots": self.slots if name == "mjx" else None,
         }
 
@@ -459,6 +470,54 @@ def resolve_backend(backend: str, task: str | None = None) -> str:
             return "mjx"
         return "mujoco" if task in TASK_NAMES else "mjx"
     return backend
+
+
+_PHYSICS_SAID: set[str] = set()
+
+
+def resolve_physics(physics: str, task: str | None = None) -> str:
+    """Map the physics setting ``"auto"`` to ``"warp"`` or ``"jax"`` (others pass through).
+
+    ``"auto"`` is MuJoCo Warp where JAX's default device is an NVIDIA GPU, warp-lang can be
+    imported and the task is one of the library's MuJoCo tasks, and MJX's JAX physics
+    everywhere else (a CPU, a TPU, no warp-lang, the toy task or an env of your own); the
+    choice is logged once per process.
+
+    Args:
+        physics: ``"auto"``, ``"jax"`` or ``"warp"``.
+        task: the task (None: one of the library's MuJoCo tasks).
+
+    Returns:
+        ``"jax"`` or ``"warp"``.
+
+    Raises:
+        ValueError: for an unknown setting.
+    """
+    if physics not in PHYSICS:
+        raise ValueError(f"unknown physics {physics!r}; choose one of {PHYSICS}")
+    if physics != "auto":
+        return physics
+    if task is not None and task not in TASK_NAMES:
+        return "jax"
+    import jax
+
+    device = jax.devices()[0]
+    nvidia = device.platform == "gpu" and "nvidia" in str(device.device_kind).lower()
+    warp = importlib.util.find_spec("warp") is not None if nvidia else False
+    chosen = "warp" if nvidia and warp else "jax"
+    if chosen not in _PHYSICS_SAID:
+        _PHYSICS_SAID.add(chosen)
+        if chosen == "warp":
+            why = f"MuJoCo Warp on {device.device_kind}"
+        elif nvidia:
+            why = (
+                f"MJX's JAX physics on {device.device_kind}: warp-lang is not installed "
+                "(pip install 'mbeann-jax[gpu]' runs MuJoCo Warp, several times faster)"
+            )
+        else:
+            why = f"MJX's JAX physics on {device.platform}"
+        logging.getLogger("mbeann_jax.evaluation").info("physics auto: %s", why)
+    return chosen
 
 
 def _task_kind(task: str) -> str:

@@ -151,7 +151,8 @@ class MJXEvaluator:
         self.spec = spec
         self.task = spec.task
         self.devices = select_devices(spec.devices)
-        physics = {} if spec.physics == "jax" else {"impl": spec.physics}
+        self.physics = spec.resolved_physics
+        physics = {} if self.physics == "jax" else {"impl": self.physics}
         self.env = make_env(spec.task, **spec.env_options, **physics)
         self.observation_size = int(self.env.observation_size)
         self.action_size = int(self.env.action_size)

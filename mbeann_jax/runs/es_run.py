@@ -326,6 +326,7 @@ def open_run(
         raise ValueError(f"config is for task {config.task!r}, not {task!r}")
     if backend is not None:
         config = config.replace(backend=backend)
+    config = config.resolved()
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if env_step_budget is not None and int(env_step_budget) < 1:

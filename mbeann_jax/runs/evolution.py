@@ -190,6 +190,7 @@ class _ActiveRun(AlgorithmRun):
         evaluator: Evaluator,
     ) -> None:
         point = resume if isinstance(resume, ResumePoint) else (ResumePoint() if resume else None)
+        config = config.resolved()
         if point is not None and point.generations is not None:
             config = config.replace(generations=point.generations)
         self.algorithm, self.config = MBEANN, config

@@ -24,19 +24,29 @@ from typing import Any, ClassVar
 MISSING = dataclasses.MISSING
 
 
-def setting(default: Any = MISSING, help: str = "", *, choices: tuple | None = None, **kw: Any):  # noqa: A002
+def setting(
+    default: Any = MISSING,
+    help: str = "",  # noqa: A002
+    *,
+    choices: tuple | None = None,
+    absent: Any = MISSING,
+    **kw: Any,
+):
     """A dataclass field that is a user setting: its default, help text and choices.
 
     Args:
         default: the default value (a dict default is copied per instance).
         help: one line for ``--help`` and the docs.
         choices: the allowed values, if a fixed set.
+        absent: the value of a stored record (``config.json``, a checkpoint) that lacks the
+            setting, when that differs from ``default``: what the releases before the setting
+            existed did.
         **kw: further :func:`dataclasses.field` arguments.
 
     Returns:
         The field.
     """
-    metadata = {"help": help, "choices": choices}
+    metadata = {"help": help, "choices": choices, "absent": absent}
     if isinstance(default, dict):
         return dataclasses.field(default_factory=lambda: dict(default), metadata=metadata, **kw)
     return dataclasses.field(default=default, metadata=metadata, **kw)
@@ -250,6 +260,20 @@ class Bundle:
         """
         return {name: getattr(self, name) for name in self.setting_names()}
 
+    def resolved(self) -> Any:
+        """These settings with the physics setting ``"auto"`` resolved for this process.
+
+        Every run resolves its settings once when it starts (and records them), so resume and
+        the run's files name the physics it ran with (``TaskSettings.resolved``).
+
+        Returns:
+            The settings (``self`` when nothing is left to resolve).
+        """
+        evaluation = self.evaluation  # type: ignore[attr-defined]
+        if evaluation.physics != "auto":
+            return self
+        return self.replace(physics=evaluation.resolved().physics)
+
     def replace(self, **changes: Any) -> Any:
         """A validated copy with some settings changed.
 
@@ -291,7 +315,12 @@ class Bundle:
         """
         if not isinstance(data, dict):
             raise ValueError(f"{cls.KIND} JSON must be an object, got {type(data).__name__}")
-        return cls(**{k: _from_jsonable(cls, k, v) for k, v in data.items()})
+        absent = {
+            f.name: f.metadata["absent"]
+            for _, _, f in cls._layout()  # type: ignore[attr-defined]
+            if f.metadata.get("absent", MISSING) is not MISSING and f.name not in data
+        }
+        return cls(**absent, **{k: _from_jsonable(cls, k, v) for k, v in data.items()})
 
     @classmethod
     def normalized_json(cls, saved: Any, current: dict[str, Any] | None = None) -> Any:

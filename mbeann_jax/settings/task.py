@@ -45,7 +45,11 @@ class TaskSettings:
     threads: int | None = setting(None, "native backend: simulation threads (default all cores)")
     devices: int | None = setting(None, "MJX backend: shard evaluation over this many devices")
     physics: str = setting(
-        "jax", "MJX backend: physics 'jax' (MJX) or 'warp' (MuJoCo Warp)", choices=PHYSICS
+        "auto",
+        "MJX backend: physics 'jax' (MJX's JAX code), 'warp' (MuJoCo Warp) or 'auto': Warp on "
+        "an NVIDIA GPU with warp-lang installed, else JAX; a run records the one it resolved to",
+        choices=PHYSICS,
+        absent="jax",  # the only physics of the releases before the setting
     )
     slots: int | None = setting(
         None,
@@ -74,6 +78,21 @@ class TaskSettings:
             raise ValueError(f"unknown physics {self.physics!r}; choose one of {PHYSICS}")
         if self.backend not in BACKEND_NAMES:
             raise ValueError(f"unknown backend {self.backend!r}; choose one of {BACKEND_NAMES}")
+
+    def resolved(self) -> TaskSettings:
+        """These settings with ``physics="auto"`` resolved for this process's devices.
+
+        A run resolves it once when it starts and records the result, so its resume keeps the
+        physics it ran with (:func:`~mbeann_jax.evaluation.interface.resolve_physics`).
+
+        Returns:
+            The settings (``self`` when nothing is left to resolve).
+        """
+        if self.physics != "auto":
+            return self
+        spec = self.eval_spec(normalize=False)
+        concrete = spec.resolved_physics
+        return dataclasses.replace(self, physics=concrete or "jax")
 
     def env_kwargs(self) -> dict[str, Any]:
         """Keyword options for ``envs.make``: the solver settings that are set, then env_options.
