@@ -78,14 +78,15 @@ __all__ = [
     "register_brax",
 ]
 
-# Measured: 4 Newton iterations / 8 line-search iterations match Gymnasium's 100 / 50 per step to
-# ~1e-5 in float32 (tests/test_envs_parity.py); 1 iteration does not.
-DEFAULT_SOLVER_ITERATIONS = 4
+# The default solver: 8 Newton / 8 line-search iterations (Gymnasium's model runs 100 / 50; both
+# stop once converged). Both physics then match Gymnasium to ~1e-5 in reward on the parity
+# states (tests/test_envs_parity.py, benchmarks/gpu_parity.py). 4 iterations stop some steps
+# short of convergence: a Walker2d state's reward 5.2e-3 off with MJX's JAX physics, a
+# HalfCheetah contact-onset state's (envs.parity.HARD_STATES) 1.2e-3 with MuJoCo Warp, whose
+# Newton solver needs 5 iterations there where C MuJoCo needs 2. Runs recorded before the
+# physics setting existed ran 4 (settings.base.LEGACY_MJX_SOLVER_ITERATIONS).
+DEFAULT_SOLVER_ITERATIONS = 8
 DEFAULT_LS_ITERATIONS = 8
-# MuJoCo Warp's Newton solver can need more iterations than MJX's in a step where a contact
-# begins (a HalfCheetah state in envs.parity.HARD_STATES needs 5 where C MuJoCo needs 2; at 4
-# its reward is 1.2e-3 off): its default cap is 8, and it stops as soon as it has converged.
-WARP_SOLVER_ITERATIONS = 8
 # C MuJoCo's mjMAXVAL: a |qpos|, |qvel| or |qacc| above it counts as a diverged simulation.
 MAX_VALUE = 1e10
 _PRECISIONS = ("float32", "float64")
@@ -149,8 +150,8 @@ class MjxLocomotionEnv(Env):
 
     Args:
         name: "HalfCheetah-v5", "Hopper-v5" or "Walker2d-v5".
-        solver_iterations: Newton solver iterations (default `DEFAULT_SOLVER_ITERATIONS`,
-            `WARP_SOLVER_ITERATIONS` with impl="warp"; Gymnasium's model uses 100).
+        solver_iterations: Newton solver iterations (default `DEFAULT_SOLVER_ITERATIONS`;
+            Gymnasium's model uses 100).
         ls_iterations: line-search iterations (default `DEFAULT_LS_ITERATIONS`; Gymnasium 50).
         precision: "float32" (default) or "float64" for validation; float64 needs
             `jax.config.update("jax_enable_x64", True)` (or `JAX_ENABLE_X64=1`) first, and
@@ -238,11 +239,9 @@ class MjxLocomotionEnv(Env):
             )
         self.precision = precision
         self._dtype = jnp.float64 if precision == "float64" else jnp.float32
-        if solver_iterations is None:
-            solver_iterations = (
-                WARP_SOLVER_ITERATIONS if self.impl == "warp" else DEFAULT_SOLVER_ITERATIONS
-            )
-        self.solver_iterations = int(solver_iterations)
+        self.solver_iterations = int(
+            DEFAULT_SOLVER_ITERATIONS if solver_iterations is None else solver_iterations
+        )
         self.ls_iterations = int(DEFAULT_LS_ITERATIONS if ls_iterations is None else ls_iterations)
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError(

@@ -4,7 +4,7 @@ Each (task, precision, impl) is one subprocess job (`tests/_envs_jobs.py`): 240 
 on real Gymnasium trajectories (random, out-of-range, sinusoidal and bang-bang actions; 40 of
 them states whose step makes or breaks a contact) and the task's known hard states
 (`envs.parity.HARD_STATES`) go through ONE vmapped, jitted `reset_to` and ONE vmapped, jitted
-`step`, with the DEFAULT solver (MJX's JAX physics 4 / 8 iterations, MuJoCo Warp 8 / 8;
+`step`, with the DEFAULT solver (8 / 8 iterations for both physics;
 Gymnasium's model runs 100 / 50), and are compared with Gymnasium stepped from the same
 states: MJX's JAX physics in both precisions, and MuJoCo Warp (`impl="warp"`, float32 only)
 with the same float32 tolerances and the same termination. Float64 also replays the same
@@ -102,9 +102,9 @@ def test_float64_episode_parity(task: str) -> None:
     warm-started, that decision moves qacc by up to ~1e-5 on a few lanes, and MJX lands on the
     tighter solution). On every lane where both spreads stay below 1e-10 ("stable"),
     HalfCheetah and Hopper must match to 1e-8 (one step from a cold start matches to 1e-14),
-    and on every lane within 100 times Gymnasium's own spread (or 1e-8). Walker2d with the
-    default 4 / 8 iterations has one lane of 204 at 7e-5 (with 100 / 50 it matches to 3e-7,
-    Gymnasium's own tolerance spread), so it gets only the first two checks.
+    and on every lane within 100 times Gymnasium's own spread (or 1e-8). Walker2d with a
+    4 / 8 solver had one lane of 204 at 7e-5 (with 100 / 50 it matches to 3e-7, Gymnasium's
+    own tolerance spread), so it gets only the first two checks.
     """
     res = _envs_jobs.result("parity", task, "float64", "jax")
     assert res["episode_lanes"] >= 200 and res["episode_steps"] == 100

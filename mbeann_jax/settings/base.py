@@ -320,7 +320,13 @@ class Bundle:
             for _, _, f in cls._layout()  # type: ignore[attr-defined]
             if f.metadata.get("absent", MISSING) is not MISSING and f.name not in data
         }
-        return cls(**absent, **{k: _from_jsonable(cls, k, v) for k, v in data.items()})
+        data = {k: _from_jsonable(cls, k, v) for k, v in data.items()}
+        if "physics" not in data and data.get("backend") == "mjx":
+            # Written before the physics setting: MJX's JAX physics with the solver default of
+            # that time, which an unset solver_iterations keeps meaning.
+            if data.get("solver_iterations") is None:
+                data["solver_iterations"] = LEGACY_MJX_SOLVER_ITERATIONS
+        return cls(**{**absent, **data})
 
     @classmethod
     def normalized_json(cls, saved: Any, current: dict[str, Any] | None = None) -> Any:
@@ -348,6 +354,9 @@ class Bundle:
                 record[name] = current[name]
         return record
 
+
+LEGACY_MJX_SOLVER_ITERATIONS = 4
+"""The MJX physics' default Newton iterations of the releases before the ``physics`` setting."""
 
 FREE_ON_RESUME: tuple[str, ...] = (
     "threads",
