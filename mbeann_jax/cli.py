@@ -590,7 +590,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: arguments (default ``sys.argv[1:]``).
 
     Returns:
-        The exit status (0 on success, 2 on a usage or configuration error).
+        The exit status (0 on success, 2 on a usage or configuration error, 130 after
+        Ctrl-C and 143 after SIGTERM, each with the runs saved at their last complete
+        generation).
     """
     args = build_parser().parse_args(argv)
     cli_checks.show_file_warnings()
@@ -605,16 +607,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cli_checks.check_args(args)
         enable_compilation_cache()
-        with command_line_logging():
+        with command_line_logging(), cli_checks.sigterm_as_interrupt():
             return commands[args.command](args)
     except (ValueError, NotImplementedError, FileNotFoundError) as e:
         print(f"mbeann-jax: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM: the runs saved their last generation
         cli_checks.finish_background_writes()
         cli_checks.quiet_event_loop_teardown()
-        print(cli_checks.interrupted_message(args), file=sys.stderr)
-        return cli_checks.INTERRUPTED
+        print(cli_checks.interrupted_message(args, e), file=sys.stderr)
+        terminated = isinstance(e, cli_checks.Terminated)
+        return cli_checks.TERMINATED if terminated else cli_checks.INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,15 +9,28 @@ its range (exit status 2), never a numpy message from deep inside a replay.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
+import signal
 import sys
+import threading
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from pathlib import Path
 from typing import Any
 
 INTERRUPTED = 130
 """Exit status after Ctrl-C (128 + SIGINT), as shells report it."""
+
+TERMINATED = 143
+"""Exit status after SIGTERM (128 + SIGTERM)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """A SIGTERM, raised like Ctrl-C's ``KeyboardInterrupt`` (:func:`sigterm_as_interrupt`) so
+    that a run stopped by a batch system or ``kill`` saves its last complete generation."""
+
 
 # (sub-command, attribute, option, lowest allowed value); None values are not checked. The
 # options of `run` and `experiment` are settings that the library checks itself.
@@ -77,31 +90,106 @@ def check_trial(trial: int | None, trials_of: Mapping[Any, int]) -> None:
         raise ValueError(f"--trial {trial} is not a trial of every run: {'; '.join(parts)}")
 
 
-def interrupted_message(args: argparse.Namespace) -> str:
-    """The one line printed when Ctrl-C stops a command.
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Inside the block, SIGTERM raises :class:`Terminated` (a ``KeyboardInterrupt``), so the
+    run loop saves every run's last complete generation as it does on Ctrl-C; the previous
+    handler comes back on leaving. Outside the main thread (where Python allows no signal
+    handler) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _saved(run_dir: Path) -> tuple[int | None, bool]:
+    """What an interrupted run left in ``run_dir``: the newest complete checkpoint step (None
+    if none) and whether any generation completed (a history row or a checkpoint)."""
+    from mbeann_jax.formats import checkpoint as ckpt
+    from mbeann_jax.formats.files import holds_no_generation
+
+    try:
+        step = ckpt.latest_step(run_dir / "checkpoints")
+    except Exception:  # an unreadable checkpoint folder: say nothing of a checkpoint
+        step = None
+    return step, not holds_no_generation(run_dir)
+
+
+def interrupted_message(args: argparse.Namespace, interrupt: BaseException | None = None) -> str:
+    """The one line printed when Ctrl-C (or SIGTERM) stops a command.
+
+    For the commands that write runs, it says what the run directories hold, as read back
+    from them: the generation of the newest checkpoint and how to continue from it, or that
+    no generation completed, so nothing can be resumed and the same command starts again.
 
     Args:
         args: the parsed arguments.
+        interrupt: the ``KeyboardInterrupt`` (a :class:`Terminated` names SIGTERM).
 
     Returns:
-        The message (how to continue, for the commands that write a run).
+        The message.
     """
+    cause = "SIGTERM" if isinstance(interrupt, Terminated) else "Ctrl-C"
+    head = f"mbeann-jax: interrupted ({cause})"
     if args.command in ("run", "resume"):
-        where = (
+        where = Path(
             args.run_dir
             if args.command == "resume"
             else (args.out or f"runs/{args.task}-{args.algorithm}")
         )
+        step, started = _saved(where)
+        if step is not None:
+            return (
+                f"{head}: {where} holds a checkpoint after generation {step - 1}; continue "
+                f"with `mbeann-jax resume {where}`"
+            )
+        if started:
+            return (
+                f"{head}: {where} has history rows but no checkpoint; start it again with "
+                f"`mbeann-jax resume {where} --from-generation 0`"
+            )
         return (
-            f"mbeann-jax: interrupted (Ctrl-C): {where} keeps its last checkpoint; "
-            f"continue with `mbeann-jax resume {where}`"
+            f"{head}: no generation of {where} completed, so nothing was saved and nothing can "
+            "be resumed; run the same command again to start it"
         )
     if args.command == "experiment":
+        return _experiment_message(head, args)
+    return f"{head}: {args.command} stopped"
+
+
+def _experiment_message(head: str, args: argparse.Namespace) -> str:
+    """:func:`interrupted_message` of ``experiment``: what each algorithm's run holds."""
+    from mbeann_jax.runs.experiment import parse_algorithms
+
+    root = Path(args.out or f"runs/{args.task}")
+    try:
+        names = parse_algorithms(args.algorithms)
+    except ValueError:
+        names = []
+    parts = []
+    for name in names:
+        step, started = _saved(root / name)
+        if step is not None:
+            parts.append(f"{name} checkpoint after generation {step - 1}")
+        elif started:
+            parts.append(f"{name} no checkpoint yet (it starts again)")
+    if not parts:
         return (
-            "mbeann-jax: interrupted (Ctrl-C): each run keeps its last checkpoint; run the same "
-            "`mbeann-jax experiment` command again to continue"
+            f"{head}: no generation of {root} completed, so nothing was saved and nothing can "
+            "be resumed; run the same command again to start it"
         )
-    return f"mbeann-jax: interrupted (Ctrl-C): {args.command} stopped"
+    return (
+        f"{head}: {root}: {', '.join(parts)}; run the same `mbeann-jax experiment` command "
+        "again to continue"
+    )
 
 
 def show_file_warnings() -> None:

@@ -369,7 +369,12 @@ def test_an_event_loop_torn_down_after_ctrl_c_prints_nothing():
     assert "still shown" in done.stderr
 
 
-def test_ctrl_c_ends_with_one_line_and_status_130(tmp_path):
+@pytest.mark.parametrize(
+    ("sig", "status", "cause"), [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")]
+)
+def test_ctrl_c_or_sigterm_saves_the_last_generation_and_ends_with_one_line(
+    tmp_path, sig, status, cause
+):
     out = tmp_path / "long"
     argv = [*TOY[:4], "--population", "6", "--generations", "100000", "--episode-steps", "10"]
     argv += ["--checkpoint-every", "2", "--out", str(out), "--no-progress"]
@@ -396,22 +401,30 @@ def test_ctrl_c_ends_with_one_line_and_status_130(tmp_path):
                 break
             time.sleep(0.2)
         assert proc.poll() is None, proc.communicate()[1][-3000:]
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 130, err[-3000:]
+    assert proc.returncode == status, err[-3000:]
     assert "Traceback" not in err and err.count("\n") == 1, err[-3000:]
-    assert err.startswith(f"mbeann-jax: interrupted (Ctrl-C): {out} keeps its last checkpoint")
-    assert f"mbeann-jax resume {out}" in err
+    # The last complete generation was saved (not only the last scheduled checkpoint), and
+    # the line names it.
+    from mbeann_jax.formats import checkpoint as ckpt
+
+    step = ckpt.latest_step(out / "checkpoints")
+    assert err == (
+        f"mbeann-jax: interrupted ({cause}): {out} holds a checkpoint after generation "
+        f"{step - 1}; continue with `mbeann-jax resume {out}`\n"
+    )
+    done = read_history(out / "history.csv")["generation"].size
+    assert done - 1 <= step <= done  # a generation cut short by the signal is dropped
     # ... and the run resumes from it (one generation here: it is configured for 100000).
     from mbeann_jax.runs.evolution import run
     from mbeann_jax.runs.mbeann_files import read_run_config
 
     config, trials, seed = read_run_config(out)
-    done = read_history(out / "history.csv")["generation"].size
     history = run(config, trials, seed, out, resume=True, stop_after=1, progress=False)
-    assert done - 2 <= len(history.rows) - 1 <= done  # the last checkpoint, at most 2 back
+    assert len(history.rows) == step + 1
     assert read_history(out / "history.csv")["generation"].size == len(history.rows)

@@ -9,7 +9,9 @@ JSON (line 1 column 7: ...)``) instead of a bare parser message or a traceback:
   ``history.csv`` was being appended leaves one), with a :class:`FileWarning` saying so;
 * :func:`run_config` reads ``config.json`` of a run directory into its ``Config``;
 * :func:`check_output_dir` refuses to write a new run into a file, or into a non-empty folder
-  that holds no run.
+  that holds no run;
+* :func:`holds_no_generation` tells a run directory that never completed a generation (a run
+  that failed before its first one), which a new run may replace, from one that did.
 
 :class:`FileError` (a ``ValueError``, so the command line reports it with exit status 2)
 carries the path; :class:`NoChampionError` tells "no champion file yet" apart from "a champion
@@ -169,6 +171,35 @@ def _only_leftovers(directory: Path) -> bool:
         if entry.name not in _LEFTOVER_DIRS or not entry.is_dir() or any(entry.iterdir()):
             return False
     return True
+
+
+def holds_no_generation(run_dir: str | os.PathLike[str]) -> bool:
+    """Whether a run directory holds no completed generation: no row in ``history.csv``
+    (missing, empty or its header alone) and nothing in ``checkpoints/``.
+
+    Such a directory is what a run that failed before its first generation leaves (a fitness
+    function that raised, a memory error): it is that run's own to replace, and a new run into
+    it proceeds. A directory with a history row (even one cut off mid-write) or any checkpoint
+    is a run to resume, never replaced.
+
+    Args:
+        run_dir: the run directory (MBEANN's or OpenAI-ES's).
+
+    Returns:
+        True when nothing of a completed generation is there.
+    """
+    path = Path(run_dir)
+    checkpoints = path / "checkpoints"
+    try:
+        if checkpoints.exists() and not (checkpoints.is_dir() and not any(checkpoints.iterdir())):
+            return False
+        with open(path / "history.csv", newline="") as f:
+            f.readline()  # the header
+            return not any(line.strip() for line in f)
+    except FileNotFoundError:
+        return True
+    except (OSError, UnicodeDecodeError):  # unreadable: it may hold generations; keep it
+        return False
 
 
 def check_output_dir(out: str | os.PathLike[str], kind: str = "run") -> None:

@@ -27,6 +27,15 @@ champions): the public hook of ``mbeann_jax.run``, ``run_together``, ``resume``,
 that returns True or raises :class:`StopRun` stops the loop after that generation with a
 checkpoint of every run, so the run resumes to the result it has uninterrupted.
 
+An interrupt (``KeyboardInterrupt``: Ctrl-C, or a SIGTERM that the command line turns into
+one) stops the loop wherever it lands: every run goes back to the state of its last complete
+generation (the last one whose history rows, champions and scheduled checkpoint were all
+written; a generation cut short is dropped and evaluated again on resume) and is checkpointed,
+then the interrupt goes on, with a note per run saying what was saved. ``resume`` then
+continues each run to the result of an uninterrupted one. A run that completed no generation
+saves nothing (its directory is a new run's to replace). An interrupt during a save leaves the
+previous checkpoint intact (a save is atomic, ``mbeann_jax.formats.checkpoint``).
+
 The loop logs on the ``mbeann_jax.runs`` logger (:data:`LOGGER`): a DEBUG line per run and
 generation, a WARNING when a time limit stops it, an INFO line when a callback does.
 
@@ -94,6 +103,12 @@ class Run(Protocol):
 
     def checkpoint(self) -> None:
         """Save the state now (a stop before a time limit)."""
+        ...
+
+    def save_completed(self) -> int | None:
+        """After an interrupt: go back to the state of the last complete generation and save
+        it; the generation count that state holds (None: no run directory, or no generation
+        completed, so nothing was saved)."""
         ...
 
     def generation_record(self, told: Any, rows: list[dict[str, Any]]) -> Generation:
@@ -207,16 +222,19 @@ def check_callback(callback: Any) -> None:
 
 class AlgorithmRun:
     """The part of a :class:`Run` that is its algorithm's (``mbeann_jax.algorithms.algorithm``):
-    ``ask`` and ``tell`` of the current ``state``; a subclass adds the files (``record``,
-    ``checkpoint``), the champions of a generation (``champions``) and sets ``algorithm``,
-    ``state``, ``spec``, ``evaluator``, ``generations``, ``name``, ``algorithm_name`` and
-    ``out``."""
+    ``ask`` and ``tell`` of the current ``state``, and the state to go back to after an
+    interrupt (``save_completed``); a subclass adds the files (``write``, ``checkpoint``), the
+    champions of a generation (``champions``) and sets ``algorithm``, ``state``, ``spec``,
+    ``evaluator``, ``generations``, ``name``, ``algorithm_name`` and ``out``."""
 
     algorithm: Algorithm
     state: Any
     name: str
     algorithm_name: str
     out: Path | None
+    _completed: Any = None
+    """The state of the last complete generation while one is under way (told, not yet
+    recorded); None when ``state`` is it."""
 
     @property
     def generation(self) -> int:
@@ -233,8 +251,35 @@ class AlgorithmRun:
     def tell(self, batch: EvalBatch, result: EvalResult, capacity: int) -> Told:
         """The algorithm's ``tell``: the run moves on to the next state."""
         asked = self.state
+        self._completed = asked  # until record() has written the generation
         self.state = self.algorithm.tell(asked, result)
         return Told(asked, result, capacity)
+
+    def record(self, told: Told, timing: dict[str, float]) -> list[dict[str, Any]]:
+        """Write the generation (``write``: history, champions, a checkpoint on schedule);
+        from then on it is complete. Returns its history rows."""
+        rows = self.write(told, timing)
+        self._completed = None
+        return rows
+
+    def write(self, told: Told, timing: dict[str, float]) -> list[dict[str, Any]]:
+        """The subclass's files of the generation ``told``; its history rows."""
+        raise NotImplementedError
+
+    def checkpoint(self) -> None:
+        """Save the state now (the subclass's checkpoint files)."""
+        raise NotImplementedError
+
+    def save_completed(self) -> int | None:
+        """Go back to the state of the last complete generation (dropping one under way) and
+        checkpoint it; the generation count it holds, or None where nothing was saved (no run
+        directory, or no generation completed)."""
+        if self._completed is not None:
+            self.state, self._completed = self._completed, None
+        if self.out is None or self.state.generation == 0:
+            return None
+        self.checkpoint()
+        return int(self.state.generation)
 
     def champions(self, told: Told, after: Any) -> list[Champion]:
         """Per trial that advanced, the best individual of the generation ``told`` (``after``:
@@ -394,8 +439,31 @@ def advance(
                 )
                 return "callback"
         return "done"
+    except KeyboardInterrupt as interrupt:
+        _save_completed(runs, interrupt)
+        raise
     finally:
         bar.close()
+
+
+def _save_completed(runs: Sequence[Run], interrupt: KeyboardInterrupt) -> None:
+    """After an interrupt: checkpoint every run at its last complete generation, adding a
+    note per run to ``interrupt`` (shown under its traceback) that says what was saved."""
+    for r in runs:
+        out = getattr(r, "out", None)
+        name = out if out is not None else getattr(r, "name", "a run")
+        try:
+            saved = r.save_completed()
+        except Exception as e:  # e.g. a full disk: the other runs are still saved
+            interrupt.add_note(f"{name}: its last complete generation could not be saved: {e}")
+            continue
+        if out is None:
+            continue
+        if saved is None:
+            note = f"{out}: no generation completed, nothing saved"
+        else:
+            note = f"{out}: checkpoint after generation {saved - 1} saved; resume continues it"
+        interrupt.add_note(note)
 
 
 def _stop_requested(callback: Callback, records: list[Generation]) -> bool:

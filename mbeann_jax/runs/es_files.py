@@ -382,16 +382,21 @@ def run_status(
       env_step_budget: the requested budget (None: ``config.generations`` generations).
 
     Returns:
-      ``"new"`` (no ``config.json``), ``"partial"`` or ``"complete"`` (every trial has all
-      generations, or with a budget, reached it; and, in a run with checkpoints, its
-      ``final_center`` files are written).
+      ``"new"`` (no ``config.json``, or no completed generation: the directory of a run that
+      failed before its first one, which the new run replaces), ``"partial"`` or
+      ``"complete"`` (every trial has all generations, or with a budget, reached it; and, in
+      a run with checkpoints, its ``final_center`` files are written).
 
     Raises:
-      ValueError: if the directory holds a run of other settings, trials, seed or budget.
+      ValueError: if the directory holds a run of other settings, trials, seed or budget
+        that completed a generation.
     """
+    from mbeann_jax.formats.files import holds_no_generation
     from mbeann_jax.formats.history_io import load_config, read_history
 
     path = Path(run_dir)
+    if holds_no_generation(path):
+        return "new"
     saved = load_config(path)
     if not saved:
         return "new"

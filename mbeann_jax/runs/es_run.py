@@ -230,7 +230,7 @@ class _ESRun(AlgorithmRun):
         ckpt.save_checkpoint(self.checkpoints, self.state.generation, arrays, meta, self.keep)
         self._saved = self.state.generation
 
-    def record(self, told: Told, timing: dict[str, float]) -> list[dict[str, Any]]:
+    def write(self, told: Told, timing: dict[str, float]) -> list[dict[str, Any]]:
         """Add the timing columns, write the rows and champions, checkpoint on schedule."""
         columns = {c: timing[c] for c in ("time_eval", "time_host", "time_transfer")}
         columns["time_compile"] = timing["time_compile"] + (
@@ -318,6 +318,7 @@ def open_run(
       The run.
     """
     from mbeann_jax.evaluation.interface import get_evaluator
+    from mbeann_jax.formats.files import holds_no_generation
     from mbeann_jax.formats.history_io import load_config
 
     if config is None:
@@ -341,7 +342,7 @@ def open_run(
 
     # Resume: check the run's identity and read the checkpoint before compiling anything.
     restored = None
-    if resume:
+    if resume and not holds_no_generation(out):  # else nothing to resume: a fresh start
         path = Path(out)
         saved = load_config(path)
         if saved:
@@ -424,8 +425,10 @@ def run_openai_es(
         summary.
       resume: continue the run in ``out`` from its latest checkpoint. Its ``config.json``
         must describe this run (settings, trials, seed, budget), and so must the checkpoint.
-        A directory without ``config.json``, or with partial files but no checkpoint (e.g. a
-        run of a version without checkpoints), starts from scratch. False (the default)
+        A directory without ``config.json``, without a completed generation (a run that
+        failed before its first: its ``config.json`` is not compared), or with partial files
+        but no checkpoint (e.g. a run of a version without checkpoints), starts from
+        scratch. False (the default)
         always starts from scratch, replacing whatever run ``out`` held, its checkpoints
         included.
       checkpoint_every: checkpoint after every this many generations (0: only after the

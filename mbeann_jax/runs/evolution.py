@@ -35,6 +35,7 @@ from mbeann_jax.algorithms.mbeann import (
 )
 from mbeann_jax.evaluation.interface import EvalResult, Evaluator, get_evaluator
 from mbeann_jax.formats import checkpoint as ckpt
+from mbeann_jax.formats.files import holds_no_generation
 from mbeann_jax.runs.deadline import check_time_limit
 from mbeann_jax.runs.driver import (
     AlgorithmRun,
@@ -223,12 +224,14 @@ class _ActiveRun(AlgorithmRun):
     ) -> MBEANNState | None:
         """The state to resume from (None: start at generation 0), after every check."""
         has_run = (run_dir.path / "config.json").exists()
-        if has_run and point is None:
-            raise ValueError(
-                f"{run_dir.path} already holds a run; resume it (mbeann-jax resume "
-                f"{run_dir.path}) or choose another output directory"
-            )
         if point is None:
+            if has_run and not holds_no_generation(run_dir.path):
+                raise ValueError(
+                    f"{run_dir.path} already holds a run; resume it (mbeann-jax resume "
+                    f"{run_dir.path}) or choose another output directory"
+                )
+            if has_run:  # a run that failed before its first generation: this one replaces it
+                run_dir.clear()
             return None
         if not has_run:
             raise ValueError(f"{run_dir.path} holds no run to resume (no config.json)")
@@ -297,7 +300,7 @@ class _ActiveRun(AlgorithmRun):
             for b, _ in mbeann.champions(told.asked, after)
         ]
 
-    def record(self, told: Told, timing: dict[str, float]) -> list[dict[str, Any]]:
+    def write(self, told: Told, timing: dict[str, float]) -> list[dict[str, Any]]:
         """Add the batch's columns to the rows, write the generation (champions, history,
         a checkpoint on schedule); its rows."""
         columns = {"capacity": int(told.capacity), **timing}
@@ -392,13 +395,17 @@ def run(
             trial, its champions and the state); returning True or raising
             :class:`~mbeann_jax.runs.driver.StopRun` stops after that generation with a
             checkpoint, which :func:`resume` continues to the result of an uninterrupted run.
+            A ``KeyboardInterrupt`` (Ctrl-C) also stops it with a checkpoint, of the last
+            complete generation, and goes on (``mbeann_jax.runs.driver``).
 
     Returns:
         The :class:`History` (all generations, including those before a resume).
 
     Raises:
-        ValueError: on bad arguments, or a run directory that already holds a run when
-            ``resume`` is False.
+        ValueError: on bad arguments, or a run directory that already holds a run (a
+            completed generation: a ``history.csv`` row or a checkpoint) when ``resume`` is
+            False; one that holds none (a run that failed before its first generation) is
+            replaced.
         TypeError: a ``callback`` that is not callable.
         mbeann_jax.formats.checkpoint.CheckpointError: when resuming from a damaged checkpoint or
             one of another configuration.

@@ -146,12 +146,16 @@ def run_status(run_dir: str | os.PathLike[str], config: Any, trials: int, seed: 
         seed: the requested seed.
 
     Returns:
-        :data:`STATUS_NEW` (no ``config.json``), :data:`STATUS_PARTIAL` or
-        :data:`STATUS_COMPLETE` (``history.csv`` has generations ``0..G-1`` for every trial).
+        :data:`STATUS_NEW` (no ``config.json``, or no completed generation: the directory of a
+        run that failed before its first one, which the new run replaces),
+        :data:`STATUS_PARTIAL` or :data:`STATUS_COMPLETE` (``history.csv`` has generations
+        ``0..G-1`` for every trial).
 
     Raises:
-        ValueError: if the directory holds a run of another configuration, trials or seed.
+        ValueError: if the directory holds a run of another configuration, trials or seed
+            that completed a generation.
     """
+    from mbeann_jax.formats.files import holds_no_generation
     from mbeann_jax.formats.history_io import (
         check_same_run,
         load_config,
@@ -160,6 +164,8 @@ def run_status(run_dir: str | os.PathLike[str], config: Any, trials: int, seed: 
     )
 
     path = Path(run_dir)
+    if holds_no_generation(path):
+        return STATUS_NEW
     saved = load_config(path)
     if not saved:
         return STATUS_NEW
@@ -423,11 +429,15 @@ def experiment(
 
 def _check_record(root: Path, task: str) -> None:
     """Read an existing ``experiment.json`` before anything is written: a damaged one, or one
-    of another task, is an error naming it (never overwritten unread)."""
-    from mbeann_jax.formats.files import FileError, read_json
+    of another task, is an error naming it (never overwritten unread), unless none of the
+    experiment's runs completed a generation (an experiment that failed before its first one
+    is the new one's to replace)."""
+    from mbeann_jax.formats.files import FileError, holds_no_generation, read_json
 
     path = root / "experiment.json"
     if not path.exists():
+        return
+    if all(holds_no_generation(d) for d in root.iterdir() if d.is_dir()):
         return
     what = "an experiment record (a JSON object)"
     fix = "; restore it, or delete it to have it written again"

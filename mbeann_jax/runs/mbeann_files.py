@@ -219,6 +219,17 @@ class RunDirectory:
                     self.champions / f"trial{ever.trial:02d}_best.json", self._champion(ever)
                 )
 
+    def clear(self) -> None:
+        """Before a new run: remove the champion files and checkpoints a run that completed
+        no generation may have left (``start`` then rewrites ``config.json`` and
+        ``history.csv``)."""
+        if self.checkpoints.exists():
+            shutil.rmtree(self.checkpoints)
+        if self.champions.is_dir():
+            for f in self.champions.iterdir():
+                if f.is_file():
+                    f.unlink()
+
     def drop_after(self, state: MBEANNState) -> None:
         """Before a resume from ``state``: delete what the directory holds of generations
         ``state.generation`` and later, which the resumed run writes again: the newer
