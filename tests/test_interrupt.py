@@ -121,6 +121,34 @@ def test_an_interrupt_while_a_generation_is_written_drops_that_generation(
     assert _csv(out / "history.csv") == _csv(full / "history.csv")
 
 
+def test_an_interrupt_during_a_checkpoint_save_keeps_the_previous_one(full, tmp_path, monkeypatch):
+    """Ctrl-C inside orbax's save of step 3 (its arrays written, its metadata not): step 3 stays
+    an unfinished temporary folder, step 2 is intact and is what resume continues from."""
+    import orbax.checkpoint as ocp
+
+    handler = ocp.handlers.JsonCheckpointHandler
+    original, calls = handler.async_save, []
+
+    def async_save(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(handler, "async_save", async_save)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt) as caught:
+        mbeann_jax.run(_config(checkpoint_every=1), trials=2, seed=3, out=out, progress=False)
+    monkeypatch.undo()
+    assert _steps(out) == [1, 2]
+    assert any(p.name.startswith("3.") for p in (out / "checkpoints").iterdir())
+    assert caught.value.__notes__ == [
+        f"{out}: checkpoint after generation 1 saved; resume continues it"
+    ]
+    mbeann_jax.resume(out, progress=False)
+    assert _csv(out / "history.csv") == _csv(full / "history.csv")
+
+
 def test_an_interrupt_during_an_evaluation_saves_the_generation_before(full, tmp_path):
     out = tmp_path / "run"
     config = _config()
