@@ -12,7 +12,8 @@ with fixed reset seeds are evaluated
 
 for several ``k``, so that the padded batch size stays the same or grows. It prints the largest
 absolute difference of the ten returns from the reference in each case, and writes the table
-to ``benchmarks/results/batch_invariance_<device>.json``. A 0 everywhere means batches do not
+to ``benchmarks/results/batch_invariance_<device>.json`` (each row with the physics it
+stepped: ``machine_info.physics_of``). A 0 everywhere means batches do not
 change results; anything else is float rounding that depends on the batch, which the chaotic
 dynamics amplify over a long episode.
 
@@ -25,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import sys
 from pathlib import Path
 
 import jax
@@ -36,6 +39,9 @@ from mbeann_jax import presets
 from mbeann_jax.algorithms.fixed_topology import FixedTopology, init_params, params_to_population
 from mbeann_jax.bridge.phenotype import concatenate_populations
 from mbeann_jax.evaluation.interface import get_evaluator
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from machine_info import physics_of  # noqa: E402
 
 N_NETWORKS = 10
 
@@ -84,6 +90,7 @@ def measure(task: str, steps: int, others: list[int]) -> list[dict]:
                     "alone_padded_batch": evaluator.padded_batch(N_NETWORKS),
                     "max_abs_diff": float(np.max(np.abs(got - alone))),
                     "max_abs_return": float(np.max(np.abs(alone))),
+                    **physics_of(evaluator),
                 }
             )
     return rows

@@ -13,9 +13,11 @@ baseline) and native MuJoCo in float64 (`envs.native.NativeBatchEnv` on
 `mujoco.batch.Batch`, one thread per core unless told otherwise).
 
 Episodes are not reset inside the rollout: Hopper and Walker2d keep stepping after a fall,
-which costs the same physics. Results go to `benchmarks/results/env_throughput_<device>.json`
-and the table beside it, `env_throughput_<device>.md` (`--out` names the JSON; the table
-takes its name with `.md`).
+which costs the same physics. Every row names the physics it stepped (`physics`: "jax",
+"warp" or "mujoco"; `solver_iterations`, `ls_iterations`, `precision`, read from the stepped
+env by `machine_info.physics_of`). Results go to
+`benchmarks/results/env_throughput_<device>.json` and the table beside it,
+`env_throughput_<device>.md` (`--out` names the JSON; the table takes its name with `.md`).
 
 MuJoCo Warp checks every step for a buffer overflow behind a `lax.cond` (`on_overflow="raise"`,
 the env's default); `--warp-on-overflow terminate` times Warp without that check.
@@ -46,7 +48,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_model, physics_of  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TASKS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -103,6 +105,8 @@ class CompiledRollout:
     keys: Any
     reset_compile_s: float
     compile_s: float
+    physics: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """The env's physics as it was built (``machine_info.physics_of``)."""
 
 
 def compile_rollout(
@@ -152,7 +156,18 @@ def compile_rollout(
     run = jax.jit(rollout).lower(states_shape).compile()
     compile_s = time.perf_counter() - t0
     return CompiledRollout(
-        task, batch, solver, steps, precision, impl, reset, run, keys, reset_compile, compile_s
+        task,
+        batch,
+        solver,
+        steps,
+        precision,
+        impl,
+        reset,
+        run,
+        keys,
+        reset_compile,
+        compile_s,
+        physics=physics_of(env),
     )
 
 
@@ -171,7 +186,7 @@ def time_rollout(c: CompiledRollout, repeats: int) -> dict[str, Any]:
         out = jax.block_until_ready(c.rollout(states))
         times.append(time.perf_counter() - t0)
     best = min(times)
-    return {
+    row = {
         "backend": "mjx",
         "impl": c.impl,
         "task": c.task,
@@ -188,6 +203,8 @@ def time_rollout(c: CompiledRollout, repeats: int) -> dict[str, Any]:
         "env_steps_per_s": c.batch * c.steps / best,
         "finite": bool(np.isfinite(np.asarray(out[1])).all()),
     }
+    row.update(c.physics)  # what the env ran: physics, solver settings, precision
+    return row
 
 
 def mjx_throughput(
@@ -291,6 +308,7 @@ def gym_throughput(task: str, steps: int) -> dict[str, Any]:
         "steps": steps,
         "run_s": seconds,
         "env_steps_per_s": steps / seconds,
+        **physics_of(env),
     }
 
 
@@ -311,10 +329,10 @@ def native_throughput(task: str, batch: int, steps: int, threads: int) -> dict[s
         "task": task,
         "batch": batch,
         "threads": threads,
-        "precision": "float64",
         "steps": steps,
         "run_s": seconds,
         "env_steps_per_s": batch * steps / seconds,
+        **physics_of(env),
     }
 
 
@@ -455,12 +473,17 @@ def markdown(report: dict[str, Any]) -> str:
         lines.append(row)
     other = [r for r in report["results"] if r["backend"] != "mjx"]
     if other:
-        lines += ["", "| task | backend | batch | threads | steps | env-steps/s |"]
-        lines.append("|---|---|---:|---:|---:|---:|")
+        lines += ["", "| task | backend | solver | batch | threads | steps | env-steps/s |"]
+        lines.append("|---|---|---|---:|---:|---:|---:|")
         for r in other:
+            solver = (
+                f"{r['solver_iterations']}/{r['ls_iterations']}"
+                if r.get("solver_iterations") is not None
+                else "-"
+            )
             lines.append(
-                f"| {r['task']} | {r['backend']} | {r['batch']} | {r.get('threads', 1)} | "
-                f"{r['steps']} | {r['env_steps_per_s']:,.0f} |"
+                f"| {r['task']} | {r['backend']} | {solver} | {r['batch']} | "
+                f"{r.get('threads', 1)} | {r['steps']} | {r['env_steps_per_s']:,.0f} |"
             )
     if report["compile_wall_s"]:
         lines += ["", "Compile wall time per task and implementation (all its programs):", ""]
@@ -472,7 +495,11 @@ def markdown(report: dict[str, Any]) -> str:
 
 
 def _print_row(r: dict[str, Any]) -> None:
-    solver = f"{r['solver_iterations']}/{r['ls_iterations']}" if "solver_iterations" in r else "-"
+    solver = (
+        f"{r['solver_iterations']}/{r['ls_iterations']}"
+        if r.get("solver_iterations") is not None
+        else "-"
+    )
     compile_s = f"{r['compile_s']:.1f}" if "compile_s" in r else "-"
     backend = f"{r['backend']}/{r['impl']}" if "impl" in r else r["backend"]
     print(

@@ -22,7 +22,9 @@ physics (skipped), and neither has a device sweep (``--devices``: JAX only).
 Paper settings by default: HalfCheetah-v5 population 200 (1 and 30 trials), Hopper-v5
 population 500, 1000 steps. Shrink with ``--trials``, ``--population``, ``--steps``,
 ``--generations``. Writes ``benchmarks/results/generation_<device>.json`` and its table
-beside it (``.md``).
+beside it (``.md``); each case names the physics it stepped (``physics``: ``"jax"``,
+``"warp"`` or, on the native backend, ``"mujoco"``; ``solver_iterations``,
+``ls_iterations``, ``precision``: ``machine_info.physics_of``).
 
 Joint batches: ``--algorithms mbeann,in-mbeann,split-mbeann,split-mbeann-2`` times one
 generation of all the listed algorithms evaluated in one batch (``run_generations_together``,
@@ -69,7 +71,7 @@ from mbeann_jax.runs.evolution import run_generations_together
 from mbeann_jax.settings.config import PAPER_TASKS
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_model, physics_of  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -219,9 +221,8 @@ def bench_case(
         "batch": batch,
         "steps": steps,
         "backend": ev.backend,
-        "physics": getattr(ev.env, "impl", "jax") if ev.backend == "mjx" else None,
+        **physics_of(ev),  # physics, solver_iterations, ls_iterations, precision
         "devices": getattr(ev, "n_devices", 1),
-        "solver_iterations": getattr(ev.env, "solver_iterations", None),
         "first_generation_wall": gens[0]["wall"],
         "compile_seconds": gens[0]["compile"],
         "generations_timed": len(steady),
@@ -366,7 +367,8 @@ def _table(result: dict[str, Any]) -> str:
         f"jax {m['jax']}, mujoco {m['mujoco']}, warp {m.get('warp')}"
     ]
     head = (
-        f"{'task':15} {'phys':>4} {'K':>3} {'pop':>4} {'steps':>5} {'wall s':>8} {'eval s':>8} "
+        f"{'task':15} {'phys':>4} {'solver':>6} {'K':>3} {'pop':>4} {'steps':>5} {'wall s':>8} "
+        f"{'eval s':>8} "
         f"{'host s':>7} {'xfer s':>7} {'host%':>6} {'env-steps/s':>12} {'bare/s':>10} "
         f"{'frac':>5} {'compile s':>9} {'dev':>3} {'eff':>5} {'warp/jax':>8}"
     )
@@ -379,10 +381,16 @@ def _table(result: dict[str, Any]) -> str:
     for c in result["cases"]:
         bare = c.get("bare_rollout", {}).get("env_steps_per_s", float("nan"))
         phys = c.get("physics") or "-"
+        solver = (
+            f"{c['solver_iterations']}/{c.get('ls_iterations')}"
+            if c.get("solver_iterations") is not None
+            else "-"
+        )
         base = jax_rate.get((c["task"], c["trials"], c["algorithm"], c.get("devices", 1)))
         speedup = c["eval_env_steps_per_s"] / base if phys == "warp" and base else None
         lines.append(
-            f"{c['task']:15} {phys:>4} {c['trials']:>3} {c['population']:>4} {c['steps']:>5} "
+            f"{c['task']:15} {phys:>4} {solver:>6} {c['trials']:>3} {c['population']:>4} "
+            f"{c['steps']:>5} "
             f"{c['wall_per_generation']:>8.3f} {c['eval_per_generation']:>8.3f} "
             f"{c['host_per_generation']:>7.3f} {c['transfer_per_generation']:>7.3f} "
             f"{100 * c['host_share']:>5.1f}% {c['eval_env_steps_per_s']:>12.0f} {bare:>10.0f} "

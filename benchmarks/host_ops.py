@@ -10,11 +10,10 @@ Timed, on one core, with several repeats (median and best reported):
 * ``transform`` of the children (numpy, host);
 * ``jax.device_put`` of the compiled population (to the default JAX device).
 
-Wall-clock and process CPU time are both recorded: on a shared machine the CPU time is the
-better measure of the code's own cost; the load average is recorded with the results.
-
-pyMBEANN's copy + mutate (a deep copy of the genome's object graph, then its mutations) costs
-about 1.2 ms per genome on one core of the 2-core CPU machine.
+Wall-clock and process CPU time are both recorded: on a machine that other processes load, the
+CPU time is the better measure of the code's own cost; the load average is recorded with the
+results. No environment is stepped: the record's physics fields (``machine_info.NO_PHYSICS``)
+are null.
 
 Usage::
 
@@ -40,10 +39,9 @@ from mbeann_jax.genomes.genome import Genome
 from mbeann_jax.genomes.mutation import MutationConfig, mutate_population
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from machine_info import cpu_model  # noqa: E402
+from machine_info import NO_PHYSICS, cpu_model  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "host_ops.json"
-PYMBEANN_MS_PER_GENOME = 1.2
 
 
 def grow_population(
@@ -147,10 +145,6 @@ def run(
                 "compile_s_per_genome": c / size,
                 "device_put_s": statistics.median(wall_d),
                 "total_s": m + c,
-                "speedup_vs_pymbeann_mutate": PYMBEANN_MS_PER_GENOME * 1e-3 * size / m,
-                "speedup_vs_pymbeann_mutate_cpu": (
-                    PYMBEANN_MS_PER_GENOME * 1e-3 * size / statistics.median(cpu_m)
-                ),
             }
         )
     result = {
@@ -165,8 +159,8 @@ def run(
             "jax_device": str(jax.devices()[0]),
             "platform": platform.platform(),
         },
+        **NO_PHYSICS,
         "genomes": sizes,
-        "pymbeann_ms_per_genome": PYMBEANN_MS_PER_GENOME,
         "repeats": repeats,
         "rows": rows,
     }
@@ -178,8 +172,7 @@ def run(
         )
         head = (
             f"{'P':>6} {'N':>4} {'mutate s':>9} {'cpu s':>7} {'us/genome':>9} {'split s':>8} "
-            f"{'compile s':>9} {'cpu s':>7} {'us/genome':>9} {'put s':>7} {'total s':>8} "
-            f"{'x pyMBEANN':>10} {'(cpu)':>6}"
+            f"{'compile s':>9} {'cpu s':>7} {'us/genome':>9} {'put s':>7} {'total s':>8}"
         )
         print(head)
         print("-" * len(head))
@@ -189,9 +182,7 @@ def run(
                 f"{r['mutate_cpu_s']:>7.3f} {r['mutate_us_per_genome']:>9.1f} "
                 f"{r['mutate_split_s']:>8.3f} {r['compile_s']:>9.3f} {r['compile_cpu_s']:>7.3f} "
                 f"{1e6 * r['compile_s_per_genome']:>9.1f} "
-                f"{r['device_put_s']:>7.3f} {r['total_s']:>8.3f} "
-                f"{r['speedup_vs_pymbeann_mutate']:>10.1f} "
-                f"{r['speedup_vs_pymbeann_mutate_cpu']:>6.1f}"
+                f"{r['device_put_s']:>7.3f} {r['total_s']:>8.3f}"
             )
     if out is not None:
         out = Path(out)

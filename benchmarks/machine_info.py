@@ -1,9 +1,29 @@
-"""Machine facts that every benchmark records beside its figures (shared by the scripts here)."""
+"""Facts that every benchmark records beside its figures (shared by the scripts here): the
+machine, and the physics that was stepped.
+
+``physics_of(source)`` gives the fields every result names its physics by:
+
+* ``physics``: ``"jax"`` (MJX's JAX physics, or a pure-JAX task such as the toy task),
+  ``"warp"`` (MuJoCo Warp through MJX), ``"mujoco"`` (C MuJoCo: the native backend and
+  ``gymnasium.make``), or None (nothing was stepped);
+* ``solver_iterations`` and ``ls_iterations``: the constraint solver's Newton and line-search
+  iterations as the stepped model had them (None for a task without a MuJoCo model);
+* ``precision``: ``"float32"`` or ``"float64"`` (None where nothing was stepped).
+"""
 
 from __future__ import annotations
 
 import platform
 from pathlib import Path
+from typing import Any
+
+NO_PHYSICS: dict[str, Any] = {
+    "physics": None,
+    "solver_iterations": None,
+    "ls_iterations": None,
+    "precision": None,
+}
+"""The physics fields of a measurement that steps no environment (host-side work only)."""
 
 
 def cpu_model() -> str:
@@ -20,3 +40,50 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def _mujoco_model(model: Any) -> dict[str, Any]:
+    return {
+        "physics": "mujoco",
+        "solver_iterations": int(model.opt.iterations),
+        "ls_iterations": int(model.opt.ls_iterations),
+        "precision": "float64",
+    }
+
+
+def physics_of(source: Any) -> dict[str, Any]:
+    """The physics a measurement stepped, read from what stepped it.
+
+    Args:
+        source: an evaluator (``backend`` ``"mjx"``: its env; ``"mujoco"``: its task and
+            options), an MJX env (``envs.make``: its ``impl``, solver settings and
+            precision), a pure-JAX env without a MuJoCo model (the toy task), a
+            ``NativeBatchEnv``, a ``gymnasium.make`` env of a MuJoCo task, a
+            ``mujoco.MjModel``, or None (nothing stepped).
+
+    Returns:
+        ``{"physics", "solver_iterations", "ls_iterations", "precision"}`` (module docstring).
+    """
+    if source is None:
+        return dict(NO_PHYSICS)
+    backend = getattr(source, "backend", None)
+    if backend == "mujoco" and hasattr(source, "task_options"):  # the native evaluator
+        from mbeann_jax.envs.native import NativeBatchEnv
+
+        probe = NativeBatchEnv(source.task, 1, threads=1, **source.task_options)
+        return _mujoco_model(probe.model)
+    if backend == "mjx" and hasattr(source, "env"):  # the MJX evaluator
+        return physics_of(source.env)
+    if hasattr(source, "opt") and hasattr(source.opt, "ls_iterations"):  # an MjModel
+        return _mujoco_model(source)
+    model = getattr(getattr(source, "unwrapped", source), "model", None)
+    if model is not None and hasattr(model, "opt"):  # NativeBatchEnv, gymnasium.make
+        return _mujoco_model(model)
+    iterations = getattr(source, "solver_iterations", None)
+    ls = getattr(source, "ls_iterations", None)
+    return {
+        "physics": getattr(source, "impl", None) or "jax",
+        "solver_iterations": None if iterations is None else int(iterations),
+        "ls_iterations": None if ls is None else int(ls),
+        "precision": getattr(source, "precision", None) or "float32",
+    }

@@ -28,7 +28,9 @@ chaotic physics can amplify that over an episode; the share of equal lengths and
 return difference are reported).
 
 Writes ``benchmarks/results/mixed_lengths_<tag>.json`` (``rows`` of ``{task, set, evaluator,
-slots, episodes, taken_env_steps_per_s, executed_env_steps_per_s, ...}``) and ``.md``, both
+slots, episodes, taken_env_steps_per_s, executed_env_steps_per_s, physics, solver_iterations,
+ls_iterations, precision, ...}``, the physics read from the evaluator's env by
+``machine_info.physics_of``) and ``.md``, both
 rewritten after every row, so a run stopped part-way (a time limit) keeps the rows it measured.
 
 Run (GPU, the four algorithms' joint batch of Hopper's paper settings)::
@@ -57,7 +59,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_model, physics_of  # noqa: E402
 
 from mbeann_jax.bridge.phenotype import capacity_bucket, transform  # noqa: E402
 from mbeann_jax.evaluation.interface import EvalBatch, EvalSpec, evaluate_batch  # noqa: E402
@@ -193,7 +195,7 @@ def measure(
             results = [evaluate_batch(way.ev, batch, steps) for _ in range(repeats)]
             first, best = results[0], min(results, key=lambda r: r.eval_seconds)
             r = row(task, which, source, way, best, best.eval_seconds, first.compile_seconds)
-            r.update(max_steps=steps, chunk_steps=chunk)
+            r.update(max_steps=steps, chunk_steps=chunk, **physics_of(way.ev))
             if reference is None:
                 reference = best
             else:

@@ -19,7 +19,8 @@ workers' CPU time), which the load of other processes disturbs much less. The
 methods are timed round-robin ``repeats`` times (a change of the machine's load then hits them
 alike) and each one's best time is kept; the load average is recorded. Results go to a table
 on stdout and to ``benchmarks/results/native_throughput_cpu.json`` with the machine, versions
-and sizes.
+and sizes; every row names the physics it stepped (``physics``, ``solver_iterations``,
+``ls_iterations``, ``precision``: ``machine_info.physics_of``).
 
 Run: ``python benchmarks/native_throughput.py [--population 64] [--max-steps 1000]``.
 """
@@ -41,7 +42,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import reference_way  # noqa: E402
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_model, physics_of  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 TASKS: tuple[str, ...] = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -251,13 +252,15 @@ def run(
             ev.evaluate(pop, None, None, seeds, record, min(max_steps, 5))  # warm up
             name = f"native[{n_threads}t]"
             methods[name] = functools.partial(_native_steps, ev, pop, seeds, record, max_steps)
-            extra[name] = {"capacity": int(pop.capacity)}
+            extra[name] = {"capacity": int(pop.capacity), **physics_of(ev)}
         stack = contextlib.ExitStack()
         if reference:
             import gymnasium
 
             env = gymnasium.make(task)
             stack.callback(env.close)
+            reference_physics = physics_of(env)  # the pool's workers run the same gymnasium.make
+            extra["reference[1p]"] = dict(reference_physics)
             methods["reference[1p]"] = functools.partial(
                 _reference_steps,
                 reference_way.evaluate_serial,
@@ -274,7 +277,7 @@ def run(
             methods[name] = functools.partial(
                 _reference_steps, _pool_evaluate, pool, genomes, seeds, max_steps, None
             )
-            extra[name] = {"pool_startup_seconds": time.perf_counter() - t0}
+            extra[name] = {"pool_startup_seconds": time.perf_counter() - t0, **reference_physics}
         best = {name: (float("inf"), 0, float("inf")) for name in methods}
         with stack:
             for _ in range(repeats):
@@ -380,6 +383,7 @@ def _mjx(task: str, genomes: list[Any], max_steps: int, repeats: int, add: Any) 
         cpu,
         compile_seconds=compile_seconds,
         device=str(jax.devices()[0]),
+        **physics_of(ev),
     )
 
 

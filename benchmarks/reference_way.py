@@ -1,9 +1,8 @@
 """The pyMBEANN way of evaluating a population: the CPU baseline our backends must beat.
 
 One genome at a time, as the paper's reference implementation pyMBEANN does it, but written
-efficiently (an efficient loop in its style, faster than pyMBEANN itself): per
-episode, a dense ``(n_nodes, n_nodes)`` float64 matrix is built once from the genome's links
-(pyMBEANN rebuilds it on every network call, which is slower still), then each step runs the
+efficiently: per episode, a dense ``(n_nodes, n_nodes)`` float64 matrix is built once from the
+genome's links (pyMBEANN rebuilds it on every network call), then each step runs the
 two-phase update with two numpy mat-vec products (hidden rows, then output rows) and steps a
 real ``gymnasium.make(task)`` environment. :func:`evaluate_serial` runs the episodes in this
 process; :func:`evaluate_pool` spreads them over a ``multiprocessing.Pool`` of all cores, one

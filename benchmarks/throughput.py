@@ -25,7 +25,7 @@ their reset seeds). Then:
    excluded, in both), i.e. our executed env-steps/s over the ceiling's.
 3. ``reference[1p]`` / ``reference[<n>p]``: the pyMBEANN way (``benchmarks/reference_way.py``,
    one genome at a time, dense float64 numpy network, ``gymnasium.make`` env) in one process
-   and over a ``multiprocessing`` pool of every core of this machine, on a subset of
+   and over a ``multiprocessing`` pool of every core, on a subset of
    ``reference_genomes`` genomes taken evenly from the population (same normalization rule).
    Its cost is proportional to the env steps taken, so a generation's time is **extrapolated**:
    seconds per env step of the subset x env steps of the full batch (ours, same genomes).
@@ -42,13 +42,15 @@ their reset seeds). Then:
 
 Everything is written to ``benchmarks/results/throughput_<tag>.json`` (after every
 measurement, so an interrupted run keeps its results) and ``throughput_<tag>.md``, with the
-device kind, CPU, versions, load average and the exact command.
+device kind, CPU, versions, load average, the exact command and, per task, the physics each
+way stepped (``physics``: ``{"mjx" | "reference" | "native": machine_info.physics_of(...)}``,
+each with its physics implementation, solver and line-search iterations and precision).
 
 Run (GPU, paper sizes)::
 
     python benchmarks/throughput.py --trials 1,10,30 --steps 1000 --population paper
 
-Run (this 2-core CPU, reduced)::
+Run (a CPU, reduced sizes)::
 
     python benchmarks/throughput.py --population 20 --steps 200 --trials 1,2
 """
@@ -74,6 +76,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import host_ops  # noqa: E402
 import native_throughput  # noqa: E402
 import reference_way  # noqa: E402
+from machine_info import physics_of  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 TASKS: tuple[str, ...] = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -364,6 +367,7 @@ def _measure_mjx(
 
     p, capacity = len(ctx.genomes), entry["genomes"]["capacity"]
     entry["mjx"] = {}
+    entry.setdefault("physics", {})["mjx"] = physics_of(ev)  # the ceiling steps the same env
     jobs: list[tuple[str, int]] = [("mjx", k) for k in trials]
     if ceiling:
         jobs += [("ceiling", k) for k in trials]
@@ -478,6 +482,7 @@ def _measure_reference(
     mean, std = np.zeros(ctx.n_in), np.ones(ctx.n_in)  # the normalizer at generation 0
     options = dict(ctx.config.env_options)
     env = gymnasium.make(ctx.task, **options)
+    entry.setdefault("physics", {})["reference"] = physics_of(env)  # the pool's workers alike
     reference_way.evaluate_serial(ctx.task, subset[:1], seeds[:1], 5, mean, std, env)
     t0 = time.perf_counter()
     _, lengths = reference_way.evaluate_serial(ctx.task, subset, seeds, steps, mean, std, env)
@@ -515,6 +520,7 @@ def _measure_native(
 
     nev = make_evaluator(ctx.config.eval_spec(backend="mujoco"))
     entry["native"] = {"threads": int(getattr(nev, "threads", cores)), "network": "numpy"}
+    entry.setdefault("physics", {})["native"] = physics_of(nev)
     for k in native_trials:
         _warm_up(nev, ctx.genomes, k, 2)
         m = _generations(ctx, nev, k)
@@ -571,9 +577,12 @@ def run(
         mjx: measure ours (MJX) and the ceiling.
         ceiling: measure the bare MJX ceiling.
         ceiling_policies: zero-cost policies timed for the ceiling (the fastest counts).
-        solver_iterations: override of the MuJoCo/MJX solver iterations (None: the task's
-            own 100, the paper's exact physics); applied to every way, recorded.
-        ls_iterations: override of the line-search iterations (None: the task's 50).
+        solver_iterations: override of the solver iterations of MJX and the native backend
+            (None: each way's default, MJX's 4 and the native backend's 100, Gymnasium's); the
+            reference always runs ``gymnasium.make``'s model. What each way ran is recorded
+            per task (``physics``).
+        ls_iterations: override of the line-search iterations (None: MJX's 8, the native
+            backend's 50).
         reference: measure the pyMBEANN way.
         reference_genomes: genomes of the reference subset; None for 2 x cores (at least 8).
         processes: reference pool workers; None for every core.
@@ -589,7 +598,8 @@ def run(
         verbose: print progress and the table.
 
     Returns:
-        The result dict (``machine``, ``settings``, ``tasks`` {task: measurements},
+        The result dict (``machine``, ``settings``, ``tasks`` {task: measurements, with
+        ``physics`` {way: ``machine_info.physics_of`` of what that way stepped}},
         ``projections``).
     """
     import jax
@@ -867,6 +877,18 @@ def _f(x: Any, fmt: str = ".0f") -> str:
     return format(x, fmt)
 
 
+def _physics_lines(physics: dict[str, dict[str, Any]]) -> list[str]:
+    """One line naming what each way stepped (physics, solver settings, precision), or none."""
+    if not physics:
+        return []
+    ways = "; ".join(
+        f"{way} {p.get('physics')} {p.get('solver_iterations')}/{p.get('ls_iterations')} "
+        f"{p.get('precision')}"
+        for way, p in physics.items()
+    )
+    return [f"physics (solver / line-search iterations, precision): {ways}", ""]
+
+
 def markdown(result: dict[str, Any]) -> str:
     """The result as markdown tables (machine, per-K throughput, projections).
 
@@ -893,7 +915,8 @@ def markdown(result: dict[str, Any]) -> str:
         f"grown {st['grow_generations']} generations, reference subset "
         f"{st['reference_genomes']} genomes, pool {st['processes']} processes",
         f"- physics: {st.get('physics')}; solver iterations {st.get('solver_iterations')}, "
-        f"line search {st.get('ls_iterations')} (None = the task's own)",
+        f"line search {st.get('ls_iterations')} (None = each way's default; what each way ran "
+        "is named per task)",
         "",
         "Definitions: " + "; ".join(f"**{k}**: {v}" for k, v in result["definitions"].items()),
         "",
@@ -913,6 +936,7 @@ def markdown(result: dict[str, Any]) -> str:
             f"{_f(g.get('mean_hidden'), '.1f')} hidden, {_f(g.get('mean_links'), '.0f')} links, "
             f"{_f(g.get('mean_operons'), '.1f')} operons on average, capacity {g.get('capacity')}",
             "",
+            *_physics_lines(e.get("physics") or {}),
             "| way | K | genomes | genome-episodes/s | env-steps/s | mean length | steps run | "
             "executed env-steps/s | % of ceiling | s / generation | load |",
             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",

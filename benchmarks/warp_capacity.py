@@ -22,6 +22,9 @@ buffer's world ids and its `nefc`, with capacities far above the counts. The con
 also holds the broadphase's candidate pairs (MuJoCo Warp flags an overflow when their total
 exceeds it); per world they are bounded by the model's filtered geom pairs, also reported.
 
+Each count records the physics it stepped (`physics`: "mujoco" or "warp", `solver_iterations`,
+`ls_iterations`, `precision`: `machine_info.physics_of`).
+
 Example:
     python benchmarks/warp_capacity.py --episodes 20 --steps 1000 --warp
 """
@@ -39,7 +42,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_model, physics_of  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TASKS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -126,7 +129,7 @@ def c_counts(task: str, episodes: int, steps: int, seed: int = 0) -> dict[str, A
     m.opt.iterations, m.opt.ls_iterations = DEFAULT_SOLVER_ITERATIONS, DEFAULT_LS_ITERATIONS
     d = mujoco.MjData(m)
     rng = np.random.default_rng(seed)
-    out: dict[str, Any] = {"physics_steps": 0, "per_kind": {}}
+    out: dict[str, Any] = {**physics_of(m), "physics_steps": 0, "per_kind": {}}
     ncon_all, nefc_all = [], []
     for kind in KINDS:
         ncon = np.zeros(episodes * steps * rules.spec.frame_skip, np.int32)
@@ -207,6 +210,9 @@ def warp_counts(task: str, worlds: int, steps: int, seed: int = 0) -> dict[str, 
             pairs_max = max(pairs_max, int(d._impl.ncollision[0]))
             flags |= int(np.bitwise_or.reduce(np.asarray(d._impl.overflow)))
     return {
+        **physics_of(m),  # the env's model and solver settings, stepped by MuJoCo Warp
+        "physics": "warp",
+        "precision": "float32",
         "worlds": worlds,
         "env_steps": steps,
         "physics_steps": steps * rules.spec.frame_skip * worlds,

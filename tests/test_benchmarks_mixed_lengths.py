@@ -35,6 +35,8 @@ def test_lockstep_and_queue_rows_on_the_toy_task(tmp_path):
         assert r["taken_env_steps_per_s"] > 0 and r["executed_env_steps_per_s"] > 0
         assert r["taken_over_executed"] == r["taken_env_steps"] / r["executed_env_steps"]
         assert r["genome_source"].startswith("Genome.initial")
+        # Each row names the physics it stepped (the toy task: JAX code, no MuJoCo solver).
+        assert (r["physics"], r["solver_iterations"], r["ls_iterations"]) == ("jax", None, None)
     # The same episodes: the queue's results are the lockstep batch's (the toy task is exact).
     assert queue["taken_env_steps"] == lock["taken_env_steps"]
     assert queue["lengths_equal_fraction"] == 1.0 and queue["max_abs_return_difference"] == 0.0

@@ -9,6 +9,15 @@ import pytest
 from benchmark_module import load_benchmark
 
 throughput = load_benchmark("throughput")
+machine_info = load_benchmark("machine_info")
+
+GYMNASIUM_MODEL = {
+    "physics": "mujoco",
+    "solver_iterations": 100,
+    "ls_iterations": 50,
+    "precision": "float64",
+}
+"""What ``gymnasium.make`` and the native backend step by default: Gymnasium's own model."""
 
 
 def test_mjx_and_ceiling_on_the_toy_task(tmp_path):
@@ -38,6 +47,15 @@ def test_mjx_and_ceiling_on_the_toy_task(tmp_path):
     assert m["best"]["compile_seconds"] == 0.0  # compiled ahead of time, not in the timing
     # the toy task has no Gymnasium twin: no reference, no native
     assert "reference" not in entry and "native" not in entry
+    # The record names the physics it stepped: the toy task is JAX code, no MuJoCo solver.
+    assert entry["physics"] == {
+        "mjx": {
+            "physics": "jax",
+            "solver_iterations": None,
+            "ls_iterations": None,
+            "precision": "float32",
+        }
+    }
     proj = entry["projections"]["mjx[K=1]"]
     assert proj["measured"]["scaled"] and proj["measured"]["hours"] > 0
     data = json.loads((tmp_path / "throughput_smoke.json").read_text())
@@ -45,6 +63,7 @@ def test_mjx_and_ceiling_on_the_toy_task(tmp_path):
     assert data["machine"]["device_kind"]
     md = (tmp_path / "throughput_smoke.md").read_text()
     assert "bare MJX ceiling" in md and "REDUCED" in md
+    assert "physics (solver / line-search iterations, precision): mjx jax None/None" in md
 
 
 def test_reference_and_native_without_mjx(tmp_path):
@@ -78,6 +97,40 @@ def test_reference_and_native_without_mjx(tmp_path):
         >= proj["reference[1p]"]["measured"]["seconds_per_generation"] * 0.999
     )
     assert "speedups" in proj and not proj["speedups"]  # no MJX measured
+    # Both ways step Gymnasium's model, as recorded (no solver override was given).
+    assert entry["physics"] == {"reference": GYMNASIUM_MODEL, "native": GYMNASIUM_MODEL}
+    saved = json.loads((tmp_path / "throughput_smoke2.json").read_text())
+    assert saved["tasks"]["Hopper-v5"]["physics"] == entry["physics"]
+
+
+def test_physics_of_reads_what_each_way_steps():
+    """``machine_info.physics_of``: the fields every benchmark record names its physics by."""
+    import gymnasium
+
+    from mbeann_jax.envs.native import NativeBatchEnv
+    from mbeann_jax.evaluation.interface import EvalSpec, get_evaluator
+
+    physics_of = machine_info.physics_of
+    assert physics_of(None) == machine_info.NO_PHYSICS
+    env = gymnasium.make("Hopper-v5")
+    assert physics_of(env) == GYMNASIUM_MODEL
+    env.close()
+    native = NativeBatchEnv("Hopper-v5", 2, threads=1, solver_iterations=7)
+    assert physics_of(native) == {**GYMNASIUM_MODEL, "solver_iterations": 7}
+    evaluator = get_evaluator(
+        EvalSpec("Hopper-v5", backend="mujoco", env_options={"ls_iterations": 9})
+    )
+    assert physics_of(evaluator) == {**GYMNASIUM_MODEL, "ls_iterations": 9}
+
+    class MjxLike:  # the attributes an MJX task has (``envs.make``), without building one
+        impl, solver_iterations, ls_iterations, precision = "warp", 4, 8, "float32"
+
+    assert physics_of(MjxLike()) == {
+        "physics": "warp",
+        "solver_iterations": 4,
+        "ls_iterations": 8,
+        "precision": "float32",
+    }
 
 
 def test_bad_arguments():
