@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
-# Puts the archive that one step of benchmarks/gpu_experiment.sh packed back into gpu_runs/:
+# Installs the run archive that one step of benchmarks/gpu_experiment.sh packed into gpu_runs/,
+# where the next step restores the run from:
 #
 #   bash benchmarks/gpu_collect.sh NAME DIR
 #
-# DIR is that step's OUT_DIR, or a copy of it brought from the machine that ran it. The run
-# archive is whole (NAME.tar.gz) or in pieces (NAME.tar.gz.partNN). It is checked first (a step
-# that packed nothing, or a truncated archive, fails here and leaves gpu_runs/ as it was); then
-# whichever form came replaces both forms in gpu_runs/, because gpu_experiment.sh restores a
-# whole archive in preference to pieces and a stale one would roll the run back. The XLA cache
-# (NAME.xla.tar.gz) replaces the old one when it came. The step's log stays in DIR.
+# DIR is that step's OUT_DIR (or a copy of it). The run archive is whole (NAME.tar.gz) or in
+# pieces (NAME.tar.gz.partNN). It is checked first (a step that packed nothing, or a truncated
+# archive, fails here and leaves gpu_runs/ as it was); then whichever form DIR holds replaces
+# both forms in gpu_runs/, because gpu_experiment.sh restores a whole archive in preference to
+# pieces and a stale one would roll the run back. The XLA cache (NAME.xla.tar.gz) replaces the
+# old one when DIR has one. The step's log stays in DIR.
 set -euo pipefail
 name=${1:?usage: gpu_collect.sh NAME DIR}
 src=${2:?usage: gpu_collect.sh NAME DIR}

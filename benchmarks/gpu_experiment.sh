@@ -1,18 +1,18 @@
 #!/usr/bin/env bash
 # One time-limited step of a resumable `mbeann-jax experiment`, from and back to an archive of its
-# run directory, for machines that may only be held for a while (a GPU lent by the hour, a
-# preemptible instance, a batch job with a wall-clock limit):
+# run directory, for runs longer than one job may last (a preemptible instance, a batch job
+# with a wall-clock limit):
 #
 #   bash benchmarks/gpu_experiment.sh NAME SECONDS OUT_DIR [experiment options...]
 #
 # Run from the repository root. It restores runs/NAME (and the XLA compilation cache) from
 # gpu_runs/NAME.tar.gz, or its .partNN pieces, when an earlier step left one (replacing whatever
-# runs/NAME the machine still holds, so the archive is the one state that counts), runs
+# runs/NAME is there, so the archive is the one state that counts), runs
 # `mbeann-jax experiment --out runs/NAME --time-limit SECONDS ...` (which stops cleanly with a
 # checkpoint before a generation that would end past SECONDS), then packs runs/NAME into
 # OUT_DIR/NAME.tar.gz and the cache into OUT_DIR/NAME.xla.tar.gz, beside the log OUT_DIR/NAME.log.
-# `bash benchmarks/gpu_collect.sh NAME OUT_DIR` on the machine that keeps gpu_runs/ puts them back,
-# and the next step resumes where this one stopped. The same options must be given every time.
+# `bash benchmarks/gpu_collect.sh NAME OUT_DIR` installs them in gpu_runs/, and the next step
+# resumes where this one stopped. The same options must be given every time.
 #
 # An archive larger than MBEANN_PIECE_MIB MiB (default 15; 0 never splits) is split into
 # NAME.tar.gz.part00, .part01, ... (restored by concatenation), for storage or transfer that
@@ -26,7 +26,7 @@
 # packed anyway, holding the latest checkpoint (at most --checkpoint-every generations back;
 # resuming replays them); the script then exits 3, which a caller's own timeout (124, 137)
 # cannot be mistaken for. Keep SECONDS + MBEANN_GRACE + about 15 s (restoring and packing)
-# within the time the machine is held.
+# within the job's own time limit.
 set -o pipefail
 name=$1
 limit=$2

@@ -2,7 +2,7 @@
 
 The experiment's ``--time-limit`` is soft (the next generation is judged by the last, and one
 that recompiles takes longer), so the script also kills it at a hard deadline and packs the run
-directory anyway: a machine held for a fixed time would otherwise lose the whole step's work.
+directory anyway: a job with a wall-clock limit would otherwise lose the whole step's work.
 These tests replace ``python`` by a stub that writes a marker into the run directory and then
 either returns or hangs, and check the archive (whole or split into pieces) and its restore.
 """

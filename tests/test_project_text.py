@@ -1,10 +1,12 @@
-"""The project's text speaks only of the library: no machinery it happened to be developed with.
+"""The project's text points only at the repository: its files and links resolve inside it.
 
 Every tracked text file (code, help texts, docstrings, comments, scripts, docs, records) is
-searched for an explicit list of words about how a machine was obtained or reached (device
-sessions and tools, availability, per-command budgets and logs, remote output folders, carried
-wheel sets) and for references to files outside the repository. The method is cited as
-``docs/algorithm.md``, by its repository path. A hit names the file, the line and the rule.
+searched for references to files outside the repository, and the method is cited as
+``docs/algorithm.md``, by its repository path (the documentation site's pages, in ``docs/``,
+name it relative to ``docs/``). The relative links of the markdown files outside ``docs/``
+(README, benchmarks, records; ``mkdocs build --strict`` checks the site's own pages) must name
+files that exist, and a link to a section must name one of the file's headings. A hit names
+the file, the line and the rule.
 """
 
 from __future__ import annotations
@@ -19,24 +21,16 @@ THIS = Path(__file__).resolve()
 
 # (rule, pattern). Case-insensitive unless the pattern sets (?-i).
 BANNED: tuple[tuple[str, str], ...] = (
-    ("device sessions or tools", r"(?<![-\w])device[ _-](?:sessions?|tools?|machines?)\b"),
-    ("per-command device logs", r"device[ _-]calls\b|\bcalls\.log\b|\bdevice_calls\b"),
-    ("availability of a machine", r"taken back|found no machine|no machine could be started"),
-    ("device budgets and limits", r"budget_left|per_call_limit|needs_h200|give_back"),
-    ("device kinds of a lending tool", r"nvidia-h[12]00-x\d"),
-    ("a remote output folder", r"(?-i:\$OUT\b)|files_at\b|/root/out\b"),
-    ("carried wheel sets", r"lean[_ ]wheels|fetch-gpu-wheels|MBEANN_WHEELS|/tmp/site\b"),
-    ("carrying paths to a machine", r"\bcarry `?\["),
-    ("uploads", r"\buploads?\b|\buploaded\b"),
-    ("a replaced workspace", r"\bworkspaces?\b"),
-    ("paths outside the repository", r"/work/|\.\./shared/|shared/(?:reference|paper|device)/"),
-    ("reference notes outside the repository", r"\bpeers\.md\b|\bKINDS\.md\b|gymnasium-v5\.md"),
+    ("paths outside the repository", r"/work/|\.\./shared/|shared/(?:reference|paper)/"),
+    ("reference notes outside the repository", r"\bpeers\.md\b|gymnasium-v5\.md"),
     ("the method cited by its repository path", r"(?<!docs/)(?<![\w/])algorithm\.md\b"),
 )
 # The documentation site's pages and navigation (files in docs/, mkdocs.yml) name the pages
 # relative to docs/: there ``algorithm.md`` is the repository's docs/algorithm.md.
 DOCS_RELATIVE_RULES = {"the method cited by its repository path"}
 PATTERNS = [(rule, re.compile(p, re.IGNORECASE)) for rule, p in BANNED]
+# A markdown link or image: [text](target) or ![alt](target), the target without spaces.
+LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 
 
 def _tracked_files() -> list[Path]:
@@ -81,34 +75,54 @@ def _hits(text: str, docs_relative: bool = False) -> list[tuple[int, str, str]]:
     return hits
 
 
+def _anchor(heading: str) -> str:
+    """The section anchor a markdown renderer gives a heading (GitHub's rule)."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def _anchors(text: str) -> set[str]:
+    return {_anchor(m.group(1)) for m in re.finditer(r"^#{1,6} +(.+?) *#*$", text, re.M)}
+
+
+def _broken_links(path: Path, text: str) -> list[str]:
+    """The relative links of one markdown file that name no file or no heading of it."""
+    broken = []
+    for number, line in enumerate(text.splitlines(), 1):
+        for target in LINK.findall(line):
+            if re.match(r"[a-z][a-z0-9+.-]*:", target):  # https:, mailto:
+                continue
+            name, _, section = target.partition("#")
+            linked = (path.parent / name).resolve()
+            if name and not linked.exists():
+                broken.append(f"{number}: {target} (no such file)")
+            elif section and (not name or linked.suffix == ".md"):
+                headings = _anchors(linked.read_text(encoding="utf-8") if name else text)
+                if _anchor(section) not in headings:
+                    broken.append(f"{number}: {target} (no such section)")
+    return broken
+
+
 def test_the_patterns_catch_what_they_ban_and_spare_the_library_words():
     banned = [
-        "one device session of 30 minutes",
-        "the device tool returns",
-        "appended to gpu_runs/NAME.calls.log",
-        "the machine was taken back",
-        "packs the run into $OUT",
-        "MBEANN_WHEELS=.whl-lean bash x.sh",
-        'carry `[".whl"]`',
         "see /work/shared/reference/peers.md",
+        "the paper, ../shared/paper/split-mbeann.txt",
+        "the tasks follow gymnasium-v5.md",
         "Semantics (algorithm.md):",
     ]
     allowed = [
-        "agree in one device call per generation",  # one call into the accelerator
-        "eval_seconds: device time of the rollout",
-        "a one-device machine",
-        "the scan carry holds the state",
-        "out = tmp / 'out'; OUT_DIR",
         "Semantics (``docs/algorithm.md``):",
-        "a session-scoped pytest fixture",
+        "the method is in [`docs/algorithm.md`](docs/algorithm.md)",
+        "a worker process runs shared/ nothing",
     ]
     for line in banned:
         assert _hits(line), line
     for line in allowed:
         assert not _hits(line), (line, _hits(line))
+    # Inside docs/ the pages name each other relative to docs/.
+    assert not _hits("[Algorithm](algorithm.md)", docs_relative=True)
 
 
-def test_no_tracked_text_speaks_of_the_development_machinery():
+def test_no_tracked_text_points_outside_the_repository():
     found = []
     for path in _tracked_files():
         if path.resolve() == THIS:
@@ -121,4 +135,30 @@ def test_no_tracked_text_speaks_of_the_development_machinery():
         found += [
             f"{relative}:{n}: {rule} ({word!r})" for n, rule, word in _hits(text, docs_relative)
         ]
-    assert not found, "text about the development machinery:\n" + "\n".join(found)
+    assert not found, "text pointing outside the repository:\n" + "\n".join(found)
+
+
+def test_the_link_check_finds_missing_files_and_sections(tmp_path):
+    (tmp_path / "other.md").write_text("# Other\n\n## A section\n")
+    page = tmp_path / "page.md"
+    text = (
+        "[ok](other.md) [ok](other.md#a-section) [ok](#here) [web](https://example.org/x)\n"
+        "[gone](missing.md) [no section](other.md#nowhere)\n\n## Here\n"
+    )
+    assert _broken_links(page, text) == [
+        "2: missing.md (no such file)",
+        "2: other.md#nowhere (no such section)",
+    ]
+
+
+def test_markdown_links_outside_the_site_resolve():
+    found = []
+    for path in _tracked_files():
+        relative = path.relative_to(ROOT)
+        if path.suffix != ".md" or relative.parts[0] == "docs":
+            continue  # the site's pages: mkdocs build --strict checks their links
+        text = _text(path)
+        if text is None:
+            continue
+        found += [f"{relative}:{hit}" for hit in _broken_links(path, text)]
+    assert not found, "broken links:\n" + "\n".join(found)

@@ -38,9 +38,8 @@ Semantics (``docs/algorithm.md``):
   start of each of the two mutations.
 
 Host cost: whole-array numpy operations per genome (no per-link Python loop); add-link never
-builds a candidate table unless fewer than 1/8 of the operon's pairs are free. About 0.1 ms
-per genome on one core of the 2-core CI machine, against pyMBEANN's 1.2 ms
-(``benchmarks/host_ops.py``).
+builds a candidate table unless fewer than 1/8 of the operon's pairs are free.
+``benchmarks/host_ops.py`` measures it (``benchmarks/README.md`` gives the figures).
 """
 
 from __future__ import annotations
