@@ -74,3 +74,29 @@ def test_import_and_first_use_print_nothing_and_write_no_log_file(tmp_path):
     assert "Failed to import warp" in text
     assert "settotalmass" in text
     assert "MuJoCo reset 1 diverged HalfCheetah-v5 simulation(s)" in text
+
+
+def test_concurrent_model_loads_route_every_warning_to_the_log(caplog) -> None:
+    """MuJoCo has one warning handler per process: envs built in several threads at once (an
+    evaluator's or a benchmark's compile threads) must each log their own warnings, none lost
+    to the terminal or to a handler another thread has already put back."""
+    import concurrent.futures
+    import logging
+
+    import mujoco
+
+    from mbeann_jax.envs.quiet import mujoco_warnings_to_log
+    from mbeann_jax.envs.tasks import TaskRules
+
+    path = TaskRules("HalfCheetah-v5").spec.xml_path  # its XML warns about settotalmass
+
+    def load(_: int) -> int:
+        with mujoco_warnings_to_log(path):
+            return mujoco.MjModel.from_xml_path(path).nq
+
+    caplog.set_level(logging.INFO, logger="mbeann_jax.envs")
+    loads = 96
+    with concurrent.futures.ThreadPoolExecutor(8) as pool:
+        assert set(pool.map(load, range(loads))) == {9}
+    warned = [r for r in caplog.records if "settotalmass" in r.getMessage()]
+    assert len(warned) == loads
