@@ -64,8 +64,8 @@ def test_interface_and_state_structure(name: str, made: dict) -> None:
     assert env.backend == "mjx" and env.action_size == rules.spec.action_size
     assert env.observation_size == rules.spec.observation_size
     assert env.dt == rules.dt
-    assert (env.solver_iterations, env.ls_iterations) == (4, 8)
-    assert (env.mj_model.opt.iterations, env.mj_model.opt.ls_iterations) == (4, 8)
+    assert (env.solver_iterations, env.ls_iterations) == (8, 8)
+    assert (env.mj_model.opt.iterations, env.mj_model.opt.ls_iterations) == (8, 8)
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     after = jax.eval_shape(env.step, state, jnp.zeros(env.action_size))
     # brax scans over step: the whole State must keep its structure, shapes and dtypes.

@@ -205,7 +205,11 @@ def test_a_hand_written_init_ask_tell_loop_equals_run(grow_config, two_trial_run
 def test_run_directory_layout_and_champions(grow_config, two_trial_run):
     out, history = two_trial_run
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["config"] == grow_config.to_json() and cfg["trials"] == 2 and cfg["seed"] == 5
+    assert (
+        cfg["config"] == grow_config.resolved().to_json()
+        and cfg["trials"] == 2
+        and cfg["seed"] == 5
+    )
     assert "jax" in cfg["versions"]
     header = (out / "history.csv").read_text().splitlines()[0].split(",")
     assert header[:18] == [

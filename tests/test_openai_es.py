@@ -244,7 +244,7 @@ def test_run_directory_is_readable(toy_run):
     assert (run.task, run.algorithm) == (TASK, "openai-es")
     assert run.config["trials"] == 2 and run.config["network"]["n_params"] == 86
     assert run.config["format"] == es_run.RUN_FORMAT
-    assert es_config.OpenAIESConfig.from_json(run.config["config"]) == config
+    assert es_config.OpenAIESConfig.from_json(run.config["config"]) == config.resolved()
     h = run.history
     for col in es_run.HISTORY_COLUMNS:
         assert col in h

@@ -400,7 +400,7 @@ def run_status(
     saved = load_config(path)
     if not saved:
         return "new"
-    identity = run_identity(config, trials, seed, env_step_budget)
+    identity = run_identity(config.resolved(), trials, seed, env_step_budget)
     budget = identity["env_step_budget"]
     stored = type(config).normalized_json(saved.get("config"), config.to_json())
     saved = dict(saved, config=stored)

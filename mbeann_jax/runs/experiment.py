@@ -169,6 +169,7 @@ def run_status(run_dir: str | os.PathLike[str], config: Any, trials: int, seed: 
     saved = load_config(path)
     if not saved:
         return STATUS_NEW
+    config = config.resolved()  # the physics a run records
     wanted = {"config": config.to_json(), "trials": int(trials), "seed": int(seed)}
     stored = type(config).normalized_json(saved.get("config"), config.to_json())
     saved = dict(saved, config=stored)
