@@ -42,6 +42,7 @@ import numpy as np
 
 from .quiet import LOGGER, mujoco_log_off, mujoco_warnings_to_log
 from .tasks import TaskRules
+from .tasks import task_options as task_options_of
 
 __all__ = ["NativeBatchEnv", "NativeStep", "default_threads", "reset_states"]
 
@@ -149,6 +150,13 @@ class NativeBatchEnv:
         ls_iterations: int | None = None,
         **task_options: Any,
     ) -> None:
+        known = task_options_of(task)  # validates the name
+        unknown = sorted(set(task_options) - set(known))
+        if unknown:
+            raise ValueError(
+                f"{task} has no option(s) {', '.join(unknown)}; its options are: "
+                f"{', '.join([*known, 'solver_iterations', 'ls_iterations'])}"
+            )
         self.rules = TaskRules(task, **task_options)
         self.spec = self.rules.spec
         nsim = int(nsim)

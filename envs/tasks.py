@@ -169,7 +169,8 @@ class TaskRules:
     """The v5 rules of one task, parameterised by Gymnasium's constructor keyword arguments.
 
     Every option defaults to `None`, meaning Gymnasium's default; an option the task does not
-    have (for example `healthy_reward` for HalfCheetah) raises a `ValueError`.
+    have (for example `healthy_reward` for HalfCheetah, or a misspelt name) raises a
+    `ValueError` that lists the task's options.
 
     Attributes:
         spec: the task's `TaskSpec`.
@@ -200,6 +201,7 @@ class TaskRules:
         healthy_state_range: tuple[float, float] | None = None,
         reset_noise_scale: float | None = None,
         exclude_current_positions_from_observation: bool | None = None,
+        **other: Any,
     ) -> None:
         self.spec = task_spec(name)
         given = {
@@ -217,6 +219,7 @@ class TaskRules:
         }
         defaults = _DEFAULTS[name]
         unknown = sorted(k for k, v in given.items() if v is not None and k not in defaults)
+        unknown = sorted({*unknown, *other})
         if unknown:
             raise ValueError(
                 f"{name} has no option(s) {', '.join(unknown)}; "

@@ -323,15 +323,35 @@ def _cmd_run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             callback=callback,
         )
-    _summary(history, out)
-    return 0
+    return _summary(history, out)
 
 
-def _summary(history, out: str) -> None:
+def _summary(history, out: str) -> int:
+    """Print each trial's best fitness and non-finite episodes; the exit status: 1 when no
+    trial has a finite fitness (every episode NaN or infinite), else 0."""
+    finite = 0
     for k in history.trials:
         best = history.column("best_ever", k)
-        print(f"trial {k}: best fitness {best[-1]:.3f} after {len(best)} generations")
+        bad = sum(int(r.get("n_diverged", 0)) for r in history.rows if r["trial"] == k)
+        count = f"{bad} episode(s) non-finite, each counted as -inf"
+        if math.isfinite(best[-1]):
+            finite += 1
+            line = f"trial {k}: best fitness {best[-1]:.3f} after {len(best)} generations"
+            print(f"{line} ({count})" if bad else line)
+        else:
+            print(
+                f"trial {k}: no finite fitness after {len(best)} generations ({count}): no "
+                "best champion"
+            )
     print(f"results in {out}")
+    if finite == 0 and history.trials:
+        print(
+            f"mbeann-jax: error: no trial of {out} has a finite fitness: every episode was "
+            "NaN or infinite (see the task's fitness function or environment)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
 
 
 def _cmd_resume(args: argparse.Namespace) -> int:
@@ -345,8 +365,7 @@ def _cmd_resume(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             callback=callback,
         )
-    _summary(history, args.run_dir)
-    return 0
+    return _summary(history, args.run_dir)
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -590,7 +609,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: arguments (default ``sys.argv[1:]``).
 
     Returns:
-        The exit status (0 on success, 2 on a usage or configuration error).
+        The exit status (0 on success, 1 when ``run`` or ``resume`` ends without any finite
+        fitness, 2 on a usage or configuration error).
     """
     args = build_parser().parse_args(argv)
     cli_checks.show_file_warnings()

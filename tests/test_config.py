@@ -56,7 +56,9 @@ def test_overrides_and_tournament_follows_population():
 
 
 def test_json_round_trip():
-    cfg = presets.paper("Walker2d-v5", "split-mbeann-2", elitism=3, env_options={"x": 1})
+    cfg = presets.paper(
+        "Walker2d-v5", "split-mbeann-2", elitism=3, env_options={"ctrl_cost_weight": 0.2}
+    )
     text = json.dumps(cfg.to_json())
     assert Config.from_json(json.loads(text)) == cfg
     with pytest.raises(ValueError, match="unknown config setting"):

@@ -33,17 +33,20 @@ Per trial, the random stream is consumed in this order (deterministic):
       normalization is off, then ignored);
    c. (the evaluation; no host randomness)
    d. selection: ``selection.tournament`` for the ``population - elitism`` parents
-      (``(population - elitism) * population`` uniforms);
+      (``(population - elitism) * population`` uniforms; above
+      ``selection.EXACT_DRAW_POPULATION`` individuals, ``2 * (population - elitism)``);
    e. mutation: ``mutation.mutate_population`` of the parents in order; with SPLIT the first
       ``n_topology`` children get topology + parameter mutations, the rest parameters only.
 
 Generation g's networks see the normalizer of generations ``< g`` (one generation of lag):
 after the evaluation, the recorded, non-diverged episodes' observation sums are added.
 
-Fitness is the episode return; a diverged episode gets fitness ``-inf`` (it never wins a
-tournament against a finite one) and is left out of the history's fitness statistics
-(``best``, ``mean``, ``std``, ``min`` are over the non-diverged individuals; NaN when all
-diverged) and counted in the ``n_diverged`` column.
+Fitness is the episode return; a diverged episode (or a non-finite return: a fitness
+function's NaN) gets fitness ``-inf`` (it never wins a tournament against a finite one), is
+left out of the history's fitness statistics (``best``, ``mean``, ``std``, ``min`` are over
+the finite fitness values; NaN, an empty value, when none is finite) and is counted in the
+``n_diverged`` column. The best-ever record (``best_ever``, the ``_best`` champion) starts at
+a trial's first finite fitness: ``best_ever`` is NaN before it.
 
 The generation's children are bred in ``tell`` (also after the last generation), so a state
 after generation g holds everything needed to evaluate generation g + 1.
@@ -403,7 +406,8 @@ def _tell_trial(
     """One trial's part of :func:`tell`: its next state and its history row."""
     rng, _, records = _draw_episodes(ts, config)
     returns, diverged = result.returns[sl], result.diverged[sl]
-    fitness = np.where(diverged | ~np.isfinite(returns), -np.inf, returns)
+    nonfinite = diverged | ~np.isfinite(returns)
+    fitness = np.where(nonfinite, -np.inf, returns)
     stat = ts.stat.copy()
     if config.normalize:
         osum, osq = result.obs_sum[sl], result.obs_sumsq[sl]
@@ -435,7 +439,7 @@ def _tell_trial(
         "mean_links": float(np.mean([x.n_links for x in pop])),
         "mean_operons": float(np.mean([x.n_operons for x in pop])),
         "env_steps": int(result.lengths[sl].sum()),
-        "n_diverged": int(diverged.sum()),
+        "n_diverged": int(nonfinite.sum()),
         "best_ever": float(best_ever) if math.isfinite(best_ever) else math.nan,
     }
     children = breed(pop, fitness, config, rng)[0]

@@ -63,7 +63,8 @@ def load_best_champion(
     paths = [p for p in paths if p.is_file()]
     if not paths:
         where = ", ".join(str(Path(d) / "champions") for d in run_dirs) or "no run directory"
-        raise NoChampionError(f"no best-champion file in {where}")
+        why = [w for w in (_no_finite_fitness(d, trial) for d in run_dirs) if w]
+        raise NoChampionError(f"no best-champion file in {where}" + "".join(why))
     best = None
     for p in paths:
         c = load_champion(p)
@@ -72,6 +73,33 @@ def load_best_champion(
         if best is None or f > best[0]:
             best = (f, c)
     return best[1]
+
+
+def _no_finite_fitness(run_dir: str | os.PathLike[str], trial: int | None) -> str:
+    """Why a run directory has no best champion, when its history says: no finite fitness.
+
+    A trial's best-champion file is written at its first finite fitness; a non-finite one
+    (NaN or infinite) counts as ``-inf`` and never becomes a champion. Returns ``""`` when
+    the history has a finite fitness for ``trial`` (None: any trial), or cannot be read.
+    """
+    from mbeann_jax.formats.history_io import read_history
+
+    try:
+        h = read_history(Path(run_dir) / "history.csv")
+    except (OSError, ValueError):
+        return ""
+    rows = np.ones(h["trial"].shape, bool) if trial is None else h["trial"] == trial
+    if not rows.any() or np.isfinite(h["best"][rows]).any():
+        return ""
+    who = f"no trial of {run_dir}" if trial is None else f"trial {trial} of {run_dir} never"
+    n = int(np.nansum(h["n_diverged"][rows])) if "n_diverged" in h else None
+    count = f" ({n:,} episodes)" if n is not None else ""
+    generations = int(h["generation"][rows].max()) + 1
+    return (
+        f": {who} had a finite fitness in its {generations} generation(s), so there "
+        f"is no champion to replay: every evaluation was NaN or infinite{count}, which counts "
+        "as -inf"
+    )
 
 
 def _inputs(obs: np.ndarray, champion: dict[str, Any]) -> np.ndarray:

@@ -46,6 +46,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import logging
 import os
 import re
 from collections.abc import Sequence
@@ -58,6 +59,10 @@ from mbeann_jax.analysis import plot
 from mbeann_jax.analysis.replay import replay_best_champion, replay_trial_champions
 from mbeann_jax.analysis.stats import ComparisonTable, pairwise_mann_whitney
 from mbeann_jax.formats.history_io import RunData, load_run
+
+LOGGER = logging.getLogger("mbeann_jax.analysis")
+"""The report's warnings (trials without a finite fitness) also go here, so that the command
+line shows them."""
 
 
 @dataclasses.dataclass
@@ -223,6 +228,9 @@ def _summary_rows(final: dict[str, np.ndarray]) -> list[str]:
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for alg, v in final.items():
+        if v.size == 0:  # no trial with a finite value (see nonfinite_trials)
+            lines.append(f"| {plot.label_of(alg)} | 0 | - | - | - | - | - |")
+            continue
         lines.append(
             f"| {plot.label_of(alg)} | {v.size} | {np.mean(v):.2f} | {np.std(v):.2f} | "
             f"{np.median(v):.2f} | {np.min(v):.2f} | {np.max(v):.2f} |"
@@ -230,9 +238,46 @@ def _summary_rows(final: dict[str, np.ndarray]) -> list[str]:
     return lines
 
 
+def nonfinite_trials(algorithm: str, runs: Sequence[RunData]) -> list[str]:
+    """Name the trials that never had a finite fitness (every episode NaN or infinite).
+
+    A non-finite fitness counts as ``-inf``, so such a trial has no best fitness, no
+    best-champion file and no value in the fitness figures, summaries or tests: the report
+    leaves it out and says so (in ``report.md``, ``report.json``'s ``warnings`` and a warning
+    on the ``mbeann_jax.analysis`` logger).
+
+    Args:
+        algorithm: the algorithm's name, for the message.
+        runs: the pooled runs of one algorithm on one task.
+
+    Returns:
+        One sentence per run with such trials (none when every trial had a finite fitness).
+    """
+    notes = []
+    for run in runs:
+        best, trial = run.history["best"], run.history["trial"]
+        left = [int(t) for t in run.trials.tolist() if not np.isfinite(best[trial == t]).any()]
+        if not left:
+            continue
+        episodes = ""
+        if "n_diverged" in run.history:
+            counts = run.history["n_diverged"][np.isin(trial, left)]
+            episodes = f", {int(np.nansum(counts)):,} episodes"
+        notes.append(
+            f"{plot.label_of(algorithm)}: trial(s) {', '.join(map(str, left))} of `{run.path}` "
+            f"never had a finite fitness (every evaluation NaN or infinite{episodes}; a "
+            "non-finite fitness counts as -inf), so they have no best fitness and are left out "
+            f"of the fitness figures, summaries and tests ({len(left)} of {run.trials.size} "
+            "trials of that run)."
+        )
+    return notes
+
+
 def _pairwise_table(samples: dict[str, np.ndarray], alpha: float) -> ComparisonTable | None:
     """The Mann-Whitney tests between every pair of ``samples`` (algorithm -> one value per
-    trial), labelled by display name; None with fewer than two algorithms."""
+    trial), labelled by display name; None with fewer than two algorithms that have a value
+    (an algorithm none of whose trials had a finite fitness is left out)."""
+    samples = {a: v for a, v in samples.items() if np.asarray(v).size}
     if len(samples) < 2:
         return None
     return pairwise_mann_whitney({plot.label_of(a): v for a, v in samples.items()}, alpha=alpha)
@@ -428,6 +473,10 @@ def report(
             paths = ", ".join(f"`{r.path}`" for r in rs)
             md.append(f"| {plot.label_of(alg)} | {paths} | {n_trials} | {n_gen} |")
         notes = [n for alg in groups for n in run_warnings(alg, by_task[task][alg])]
+        unusable = [n for alg in groups for n in nonfinite_trials(alg, by_task[task][alg])]
+        for n in unusable:
+            LOGGER.warning("%s: %s", task, n.replace("`", ""))
+        notes += unusable
         if notes:
             md += [""] + [f"> **Warning:** {n}" for n in notes]
         md += ["", "Final best fitness (best of the final generation, one value per trial):", ""]
@@ -443,7 +492,9 @@ def report(
                 continue
             md.append(f"![{task}: {caption}]({figs[key].name})")
             md.append("")
-        if table is None:
+        if table is None and len(groups) > 1:
+            md += ["Fewer than two algorithms with a finite fitness: no pairwise test.", ""]
+        elif table is None:
             md += ["Only one algorithm: no pairwise test.", ""]
         else:
             md.append(table.to_markdown())

@@ -122,6 +122,77 @@ def check_task(task: Any) -> None:
     envs.load_entry_point(task)  # raises ValueError with the reason
 
 
+GYMNASIUM_TASK_OPTIONS: tuple[str, ...] = (
+    "solver_iterations",
+    "ls_iterations",
+    "precision",
+    "max_episode_steps",
+)
+"""The options a run may give a Gymnasium task besides Gymnasium's own keyword arguments
+(``envs.tasks.task_options``), on every backend (the native one ignores ``precision`` and
+``max_episode_steps``); the MJX physics implementation is the run's ``physics`` setting."""
+
+
+def env_options_problem(task: str, options: Any) -> str | None:
+    """What is wrong with a task's ``env_options`` (None when nothing is), without making it.
+
+    The rule of every backend: a Gymnasium task takes its Gymnasium keyword arguments and
+    :data:`GYMNASIUM_TASK_OPTIONS`; an env of your own (or the toy task) takes the keyword
+    arguments of its class or factory (``envs.check_options``); a ``FitnessProblem`` or an env
+    instance takes none.
+
+    Args:
+        task: the task name.
+        options: the ``env_options`` dict of a config.
+
+    Returns:
+        ``"<task> has no option(s) ...; its options are: ..."`` or None.
+
+    Example:
+        >>> env_options_problem("Hopper-v5", {"dtt": 2})[:40]
+        'Hopper-v5 has no option(s) dtt; its opti'
+    """
+    from mbeann_jax import envs
+    from mbeann_jax.envs import tasks
+    from mbeann_jax.problems import FitnessProblem
+
+    if not isinstance(options, dict) or not isinstance(task, str):
+        return None  # the settings' own validation reports these
+    if task in tasks.TASK_NAMES:
+        known = [*tasks.task_options(task), *GYMNASIUM_TASK_OPTIONS]
+        unknown = sorted(set(options) - set(known))
+        if not unknown:
+            return None
+        return f"{task} has no option(s) {', '.join(unknown)}; its options are: {', '.join(known)}"
+    try:
+        factory = envs.load_entry_point(envs.entry_point(task))
+    except ValueError:
+        return None  # check_task reports it
+    if isinstance(factory, FitnessProblem) or not callable(factory):
+        if not options:
+            return None
+        return f"{task} takes no env_options, got {', '.join(sorted(options))}"
+    try:
+        envs.check_options(task, factory, options)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
+def check_env_options(task: str, options: Any) -> None:
+    """Refuse ``env_options`` the task does not take (:func:`env_options_problem`).
+
+    Called where a run's settings are validated (``TaskSettings``, :class:`EvalSpec`), so an
+    unknown option stops a run before anything is evaluated, on every backend.
+
+    Raises:
+        ValueError: ``"<task> has no option(s) ...; its options are: ..."``.
+    """
+    problem = env_options_problem(task, options)
+    if problem:
+        raise ValueError(problem)
+
+
 def env_options(
     solver_iterations: int | None, ls_iterations: int | None, extra: dict[str, Any]
 ) -> dict[str, Any]:
@@ -211,6 +282,7 @@ class EvalSpec:
         check_task(self.task)
         if not isinstance(self.env_options, dict):
             raise ValueError(f"env_options must be a dict, got {type(self.env_options).__name__}")
+        check_env_options(self.task, self.env_options)
         if self.backend not in BACKEND_NAMES:
             raise ValueError(f"unknown backend {self.backend!r}; choose one of {BACKEND_NAMES}")
         _check_int("episode_steps", self.episode_steps, 1)

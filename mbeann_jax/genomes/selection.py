@@ -7,9 +7,21 @@ replacement), keep the fittest; tournaments are independent, so an individual ca
 Fitness values that are NaN count as ``-inf`` (a diverged episode never wins against a finite
 one). Ties are broken by draw order: among equally fit contestants the one drawn first wins.
 
-Random draws: one call consumes exactly ``n * population`` uniforms (``rng.random((n, P))``);
-the ``k`` smallest keys of row ``i`` are tournament ``i``'s contestants, in increasing key
-order (the draw order).
+Random draws depend on the population size P (the same for every ``k``):
+
+* ``P <= EXACT_DRAW_POPULATION`` (4096): one call consumes exactly ``n * P`` uniforms, as
+  ``rng.random((n, P))`` would (drawn a block of rows at a time, so the memory stays
+  ``O(P)``); the ``k`` smallest keys of row ``i`` are tournament ``i``'s contestants, in
+  increasing key order (the draw order). These are the draws of every run made so far, so
+  their selections, histories and checkpoints stay as they were; the time is ``O(n * P)``.
+* ``P > EXACT_DRAW_POPULATION``: each winner is drawn directly from the distribution of a
+  tournament's winner, in ``O(P log P + n log P)`` time and ``O(P + n)`` memory whatever
+  ``k``: with the population sorted by fitness (best first), the best contestant of ``k``
+  distinct uniform draws sits at position ``m`` with probability
+  ``(C(P - m, k) - C(P - m - 1, k)) / C(P, k)``, and among equally fit individuals the one
+  drawn first is each of them with equal chance. One call consumes ``2 n`` uniforms: ``n``
+  for the winners' positions (inverse CDF), then ``n`` for the picks among equals. The
+  selection probabilities are exactly those of the explicit tournament; the draws differ.
 """
 
 from __future__ import annotations
@@ -17,6 +29,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+EXACT_DRAW_POPULATION = 4096
+"""The largest population whose tournaments draw ``n * P`` uniform keys (see the module)."""
+
+_BLOCK_KEYS = 1 << 20
+"""Uniform keys drawn at a time by the exact draw (8 MiB of float64)."""
 
 
 def clean_fitness(fitness: np.ndarray) -> np.ndarray:
@@ -40,7 +58,8 @@ def tournament(fitness: np.ndarray, n: int, k: int, rng: np.random.Generator) ->
         fitness: (P,) fitness (higher is better; NaN counts as -inf).
         n: number of tournaments (parents to select).
         k: tournament size, ``1 <= k <= P``.
-        rng: random generator (consumes ``n * P`` uniforms).
+        rng: random generator (consumes ``n * P`` uniforms for ``P <=
+            EXACT_DRAW_POPULATION``, else ``2 n``; see the module docstring).
 
     Returns:
         (n,) int64 indices into the population.
@@ -57,16 +76,55 @@ def tournament(fitness: np.ndarray, n: int, k: int, rng: np.random.Generator) ->
         raise ValueError(f"tournament size k={k} must be in [1, population size {p}]")
     if n < 0:
         raise ValueError(f"number of tournaments must be >= 0, got {n}")
-    keys = rng.random((n, p))
-    if k < p:
-        part = np.argpartition(keys, k - 1, axis=1)[:, :k]
-    else:
-        part = np.broadcast_to(np.arange(p), (n, p))
-    # Order contestants by their key (draw order), then take the first of the fittest.
-    order = np.argsort(np.take_along_axis(keys, part, axis=1), axis=1, kind="stable")
-    contestants = np.take_along_axis(part, order, axis=1)
-    winner = np.argmax(f[contestants], axis=1)
-    return contestants[np.arange(n), winner].astype(np.int64)
+    if p <= EXACT_DRAW_POPULATION:
+        return _tournament_keys(f, int(n), int(k), rng)
+    return _tournament_ranks(f, int(n), int(k), rng)
+
+
+def _tournament_keys(f: np.ndarray, n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+    """The ``n * P`` uniform keys' tournaments, a block of rows at a time."""
+    p = f.shape[0]
+    out = np.empty(n, np.int64)
+    rows = max(1, _BLOCK_KEYS // p)
+    for start in range(0, n, rows):
+        m = min(rows, n - start)
+        keys = rng.random((m, p))  # the same numbers as rows start..start+m of (n, P)
+        if k < p:
+            part = np.argpartition(keys, k - 1, axis=1)[:, :k]
+        else:
+            part = np.broadcast_to(np.arange(p), (m, p))
+        # Order contestants by their key (draw order), then take the first of the fittest.
+        order = np.argsort(np.take_along_axis(keys, part, axis=1), axis=1, kind="stable")
+        contestants = np.take_along_axis(part, order, axis=1)
+        winner = np.argmax(f[contestants], axis=1)
+        out[start : start + m] = contestants[np.arange(m), winner]
+    return out
+
+
+def _tournament_ranks(f: np.ndarray, n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+    """Winners drawn from the distribution of a tournament's winner (see the module)."""
+    p = f.shape[0]
+    order = np.argsort(-f, kind="stable")  # best first
+    # survive[m] = P(every contestant sits at position >= m) = C(P - m, k) / C(P, k).
+    m = np.arange(p - k + 1, dtype=np.float64)
+    survive = np.zeros(p + 1)
+    survive[0] = 1.0
+    survive[1 : p - k + 2] = np.cumprod((p - m - k) / (p - m))
+    # The best contestant is at the first m with P(best <= m) = 1 - survive[m + 1] > u.
+    u = rng.random(n)
+    position = np.searchsorted(-survive[1:], u - 1.0, side="right")
+    position = np.minimum(position, p - k)
+    # Among equally fit individuals (a run of equal values in sorted order) pick one uniformly.
+    sorted_f = f[order]
+    new_group = np.empty(p, bool)
+    new_group[0] = True
+    new_group[1:] = sorted_f[1:] != sorted_f[:-1]
+    starts = np.flatnonzero(new_group)
+    group = np.cumsum(new_group) - 1
+    sizes = np.diff(np.append(starts, p))
+    g = group[position]
+    pick = starts[g] + np.minimum((rng.random(n) * sizes[g]).astype(np.int64), sizes[g] - 1)
+    return order[pick].astype(np.int64)
 
 
 def elites(fitness: np.ndarray, n: int) -> np.ndarray:

@@ -28,7 +28,8 @@ that returns True or raises :class:`StopRun` stops the loop after that generatio
 checkpoint of every run, so the run resumes to the result it has uninterrupted.
 
 The loop logs on the ``mbeann_jax.runs`` logger (:data:`LOGGER`): a DEBUG line per run and
-generation, a WARNING when a time limit stops it, an INFO line when a callback does.
+generation, a WARNING for a generation in which a trial had no finite fitness (every episode
+NaN or infinite), a WARNING when a time limit stops it, an INFO line when a callback does.
 
 A run's results do not depend on the other runs of its batch wherever the evaluator's results
 do not (bitwise on the native backend and the toy task; to float32 rounding with MJX on the
@@ -411,17 +412,36 @@ def _stop_requested(callback: Callback, records: list[Generation]) -> bool:
 
 
 def _log_generation(g: Generation, seconds: float) -> None:
-    """A DEBUG line of one run's generation: its trials' best and best-ever."""
+    """A DEBUG line of one run's generation (its trials' best, best-ever and non-finite
+    episodes), and a WARNING when a trial had no finite fitness at all."""
+    nonfinite = [r for r in g.rows if not math.isfinite(float(r["best"]))]
+    if nonfinite:
+        LOGGER.warning(
+            "%s generation %d: no finite fitness in trial(s) %s (%d non-finite episode(s): NaN "
+            "or infinite, each counts as -inf)",
+            g.name,
+            g.generation,
+            ", ".join(str(int(r["trial"])) for r in nonfinite),
+            sum(_nonfinite_episodes(r) for r in nonfinite),
+        )
     if not LOGGER.isEnabledFor(logging.DEBUG) or not g.rows:
         return
     best = [float(r["best"]) for r in g.rows if math.isfinite(float(r["best"]))]
     ever = [float(r["best_ever"]) for r in g.rows if math.isfinite(float(r["best_ever"]))]
     LOGGER.debug(
-        "%s generation %d: best %.3f, best-ever %.3f over %d trial(s), %.2f s",
+        "%s generation %d: best %.3f, best-ever %.3f over %d trial(s), %d non-finite "
+        "episode(s), %.2f s",
         g.name,
         g.generation,
         max(best, default=math.nan),
         max(ever, default=math.nan),
         len(g.rows),
+        sum(_nonfinite_episodes(r) for r in g.rows),
         seconds,
     )
+
+
+def _nonfinite_episodes(row: dict[str, Any]) -> int:
+    """A history row's ``n_diverged`` (the episodes whose fitness was not finite), 0 if none."""
+    n = float(row.get("n_diverged", 0) or 0)
+    return int(n) if math.isfinite(n) else 0

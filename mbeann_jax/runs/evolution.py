@@ -52,6 +52,7 @@ from mbeann_jax.runs.mbeann_files import (
     state_from_checkpoint,
     state_to_checkpoint,
 )
+from mbeann_jax.runs.memory import check_batch_fits
 from mbeann_jax.settings.config import Config
 
 __all__ = [
@@ -137,6 +138,7 @@ def _check_run_args(config: Config, trials: Any, seed: Any, out: Any, resume: bo
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if resume and out is None:
         raise ValueError("resume=True needs the run directory `out`")
+    check_batch_fits(config, trials)  # before anything is built: a batch that cannot fit
 
 
 @dataclasses.dataclass(frozen=True)

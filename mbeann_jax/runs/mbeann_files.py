@@ -21,11 +21,12 @@ from typing import Any
 import numpy as np
 
 from mbeann_jax.algorithms.mbeann import Champion, History, MBEANNState, TrialState, append_csv
+from mbeann_jax.evaluation.interface import env_options_problem
 from mbeann_jax.formats import checkpoint as ckpt
 from mbeann_jax.formats.files import OPENAI_ES_FORMAT, FileError, run_record
 from mbeann_jax.genomes.genome import Genome
 from mbeann_jax.genomes.normalizer import RunningStat
-from mbeann_jax.problems import FitnessProblem, register_recorded, task_record
+from mbeann_jax.problems import register_recorded, task_record
 from mbeann_jax.settings.config import Config
 
 # ---------------------------------------------------------------------- run directory
@@ -135,44 +136,6 @@ def _int(value: Any, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f"{name} must be an integer, got {value!r}")
     return value
-
-
-def env_options_problem(task: str, options: Any) -> str | None:
-    """What is wrong with a task's ``env_options`` (None when nothing is), without making it.
-
-    Args:
-        task: the task name.
-        options: the ``env_options`` dict of a config.
-
-    Returns:
-        ``"<task> has no option(s) ...; its options are: ..."`` or None.
-    """
-    from mbeann_jax import envs
-    from mbeann_jax.envs import tasks
-
-    if not isinstance(options, dict) or not isinstance(task, str):
-        return None  # Config's own validation reports these
-    if task in tasks.TASK_NAMES:
-        known = [*tasks.task_options(task), "solver_iterations", "ls_iterations", "precision"]
-        known.append("max_episode_steps")
-    else:
-        try:
-            factory = envs.load_entry_point(envs.entry_point(task))
-        except ValueError:
-            return None  # Config's own validation reports it
-        if isinstance(factory, FitnessProblem) or not callable(factory):
-            if not options:
-                return None
-            return f"{task} takes no env_options, got {', '.join(sorted(options))}"
-        try:
-            envs.check_options(task, factory, options)
-        except ValueError as e:
-            return str(e)
-        return None
-    unknown = sorted(set(options) - set(known))
-    if not unknown:
-        return None
-    return f"{task} has no option(s) {', '.join(unknown)}; its options are: {', '.join(known)}"
 
 
 _GENERATION_CHAMPION = re.compile(r"trial\d+_gen(\d+)\.json")

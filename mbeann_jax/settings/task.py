@@ -14,6 +14,7 @@ from mbeann_jax.evaluation.interface import (
     BACKEND_NAMES,
     PHYSICS,
     EvalSpec,
+    check_env_options,
     check_task,
     env_options,
 )
@@ -70,6 +71,7 @@ class TaskSettings:
         check_number("obs_clip", self.obs_clip, positive=True)
         if not isinstance(self.env_options, dict):
             raise ValueError(f"env_options must be a dict, got {type(self.env_options).__name__}")
+        check_env_options(self.task, self.env_kwargs())
         if self.physics not in PHYSICS:
             raise ValueError(f"unknown physics {self.physics!r}; choose one of {PHYSICS}")
         if self.backend not in BACKEND_NAMES:
