@@ -35,6 +35,7 @@ import sys
 from typing import Any
 
 __all__ = [
+    "TaskImportError",
     "check_options",
     "entry_point",
     "is_entry_point",
@@ -90,6 +91,48 @@ def is_entry_point(name: str) -> bool:
     return bool(sep and module and attr) and name not in _REGISTRY
 
 
+class TaskImportError(ValueError):
+    """The module of a task's entry point "module:attr" cannot be imported here.
+
+    The message says which module is missing: the task's own (then where it was looked for,
+    and to run from the folder that holds it or to add that folder to PYTHONPATH), or one that
+    it imports.
+
+    Attributes:
+        task: the entry point.
+        module: its module.
+        missing: the name of the module that was not found.
+        reason: the message without its ``cannot import task '...':`` opening.
+    """
+
+    def __init__(self, task: str, error: ModuleNotFoundError, cwd: str) -> None:
+        self.task = task
+        self.module = task.partition(":")[0]
+        self.missing = error.name
+        parts = self.module.split(".")
+        packages = {".".join(parts[: i + 1]) for i in range(len(parts))}  # a, a.b, a.b.c
+        if error.name is None or error.name in packages:
+            holder = f"{self.module}.py" if len(parts) == 1 else f"the package {parts[0]}"
+            why = (
+                f"its module {self.module!r} could not be imported ({error}; looked on sys.path "
+                f"and in the working directory {cwd}): run the command from the folder that "
+                f"holds {holder}, or add that folder to PYTHONPATH"
+            )
+        else:
+            why = f"its module {self.module!r} imports {error.name!r}, which is missing ({error})"
+        self.reason = why
+        super().__init__(f"cannot import task {task!r}: {why}")
+
+
+def _import_task_module(name: str) -> Any:
+    """Import a task's module; mujoco-mjx's "Failed to import warp" lines (printed if the
+    module imports brax or mujoco-mjx without a working Warp) go to the log."""
+    from .quiet import MJX_IMPORT_LINES, output_to_log
+
+    with output_to_log(f"import of {name}", only=MJX_IMPORT_LINES):
+        return importlib.import_module(name)
+
+
 def load_entry_point(ref: str) -> Any:
     """Import the object an entry point "module:attr" names (`attr` may be dotted).
 
@@ -104,25 +147,25 @@ def load_entry_point(ref: str) -> Any:
         The object.
 
     Raises:
-        ValueError: if `ref` is not of that form, its module cannot be imported or has no such
-            attribute (the message says which and why).
+        TaskImportError: if its module (or one that it imports) is not found; a ValueError
+            too.
+        ValueError: if `ref` is not of that form or its module has no such attribute.
     """
     module_name, sep, attr = str(ref).partition(":")
     if not sep or not module_name or not attr:
         raise ValueError(f"an entry point is 'module:attr', got {ref!r}")
     try:
-        module = importlib.import_module(module_name)
+        module = _import_task_module(module_name)
     except ModuleNotFoundError as e:
         cwd = os.getcwd()
-        where = f"(looked on sys.path and in the working directory {cwd})"
         if e.name != module_name.split(".")[0] or cwd in sys.path or "" in sys.path:
-            raise ValueError(f"cannot import task {ref!r}: {e} {where}") from e
+            raise TaskImportError(str(ref), e, cwd) from e
         sys.path.append(cwd)
         try:
-            module = importlib.import_module(module_name)
+            module = _import_task_module(module_name)
         except ModuleNotFoundError as e2:
             sys.path.remove(cwd)
-            raise ValueError(f"cannot import task {ref!r}: {e2} {where}") from e2
+            raise TaskImportError(str(ref), e2, cwd) from e2
     obj: Any = module
     for part in attr.split("."):
         if not hasattr(obj, part):

@@ -6,7 +6,9 @@ Two messages reach a user who asked for neither:
   stdout the first time it is imported without a working NVIDIA Warp, its optional GPU
   backend (the JAX implementation that these tasks run does not need it). Brax's
   ``brax.envs.base`` imports mujoco-mjx, so importing either prints it.
-  :func:`output_to_log` catches what Python code prints while the library imports them.
+  :func:`output_to_log` catches what Python code prints while the library imports them;
+  given ``only=MJX_IMPORT_LINES`` it catches those lines only, as around the import of a
+  user's task module (``envs.load_entry_point``), whose own output stays on stdout.
 * MuJoCo's default warning handler writes each warning to the terminal and appends it to
   ``MUJOCO_LOG.TXT`` in the working directory: the compiler's about Gymnasium's HalfCheetah
   XML (the deprecated compiler attribute ``settotalmass``) whenever the model is loaded, and
@@ -28,29 +30,39 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import sys
 from collections.abc import Iterator
 
 LOGGER = logging.getLogger("mbeann_jax.envs")
 """The logger of the physics libraries' messages (a child of the library's ``mbeann_jax``)."""
 
 
+MJX_IMPORT_LINES: tuple[str, ...] = ("Failed to import warp", "Failed to import mujoco_warp")
+"""How the lines begin that mujoco-mjx prints when it is imported without a working Warp."""
+
+
 @contextlib.contextmanager
-def output_to_log(source: str) -> Iterator[None]:
+def output_to_log(source: str, only: tuple[str, ...] | None = None) -> Iterator[None]:
     """Catch what Python code prints on stdout inside the block and log it, line by line.
 
     Args:
         source: what printed it, for the log record (e.g. ``"mujoco-mjx import"``).
+        only: log only the lines that begin with one of these (e.g. :data:`MJX_IMPORT_LINES`)
+            and print the others on stdout as they were, after the block; None logs every line.
 
     Yields:
         None; inside the block ``sys.stdout`` is a buffer.
     """
+    stdout = sys.stdout
     buffer = io.StringIO()
     try:
         with contextlib.redirect_stdout(buffer):
             yield
     finally:
-        for line in buffer.getvalue().splitlines():
-            if line.strip():
+        for line in buffer.getvalue().splitlines(keepends=True):
+            if only is not None and not line.strip().startswith(only):
+                stdout.write(line)
+            elif line.strip():
                 LOGGER.info("%s: %s", source, line.strip())
 
 

@@ -134,6 +134,23 @@ def _add_champions_alias(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def package_version() -> str:
+    """The installed package's version (``importlib.metadata``), or the source's when the
+    package is not installed (a checkout on ``PYTHONPATH``).
+
+    Returns:
+        The version, e.g. ``"0.1.0"``.
+    """
+    from importlib import metadata
+
+    try:
+        return metadata.version("mbeann-jax")
+    except metadata.PackageNotFoundError:
+        from mbeann_jax import __version__
+
+        return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser.
 
@@ -143,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mbeann-jax", description="MBEANN-family neuroevolution on MJX locomotion tasks."
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="start a run")
@@ -476,7 +494,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from mbeann_jax.analysis.export import export_numpy
 
     out = export_numpy(args.champion, args.out)
-    print(f"wrote {out} (run it: python {out} --episodes 10; or import its Policy)")
+    print(f"wrote {out} (import its Policy, or run it: python {out} --help says how)")
     return 0
 
 
@@ -561,19 +579,23 @@ def command_line_logging():
     The ``mbeann_jax`` logger gets level INFO and a handler that passes the run loop's INFO
     records (``mbeann_jax.runs``: the OpenAI-ES baseline's generation lines) and every WARNING
     or worse (a time limit's stop among them), written as plain lines (INFO) or as
-    ``mbeann-jax: warning: ...``; both are undone on leaving. A program that imports the
-    library configures :mod:`logging` itself instead
-    (``logging.basicConfig(level=logging.INFO)``).
+    ``mbeann-jax: warning: ...``. Its records stop there: they do not reach the root logger,
+    whose handler, when a library installed one (absl's ``logging.basicConfig()`` when orbax
+    is imported), would print each again and the INFO records kept quiet (the physics
+    libraries' messages, ``mbeann_jax.envs``) as ``INFO:mbeann_jax.envs:...``. All this is
+    undone on leaving. A program that imports the library configures :mod:`logging` itself
+    instead (``logging.basicConfig(level=logging.INFO)``).
 
     Yields:
         The handler.
     """
     logger = logging.getLogger("mbeann_jax")
-    level = logger.level
+    level, propagate = logger.level, logger.propagate
     handler = _StderrHandler()
     handler.setFormatter(_CommandLineFormatter())
     handler.addFilter(_shown_on_the_command_line)
     logger.addHandler(handler)
+    logger.propagate = False
     if level == logging.NOTSET or level > logging.INFO:
         logger.setLevel(logging.INFO)
     try:
@@ -581,6 +603,7 @@ def command_line_logging():
     finally:
         logger.removeHandler(handler)
         logger.setLevel(level)
+        logger.propagate = propagate
 
 
 def main(argv: Sequence[str] | None = None) -> int:

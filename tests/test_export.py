@@ -161,3 +161,102 @@ def test_default_output_name_is_importable(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = export_numpy(CHAMPIONS["openai-es"])
     assert out == Path("openai_es_hopper_v5_trial00_best.py") and out.is_file()
+
+
+# ------------------------------------------------------------ tasks that are not Gymnasium's
+
+
+@pytest.fixture
+def problems_module(tmp_path, monkeypatch):
+    """The page's ``my_problems.py`` (``docs/problems.md``), importable for the export."""
+    from test_problems import doc_module
+
+    (tmp_path / "my_problems.py").write_text(doc_module())
+    sys.modules.pop("my_problems", None)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield importlib.import_module("my_problems")
+    sys.modules.pop("my_problems", None)
+
+
+def _champion_file(folder: Path, task: str, genome, normalizer=None) -> Path:
+    from mbeann_jax import presets
+    from mbeann_jax.runs.mbeann_files import champion_json
+
+    config = presets.for_task(task, "in-mbeann")
+    path = folder / "run" / "champions" / "trial00_best.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(champion_json(config, 0, 3, 2.5, genome, normalizer)))
+    return path
+
+
+def _main(path: Path, *args: str) -> subprocess.CompletedProcess:
+    """The exported file's ``__main__`` in an isolated interpreter (numpy only)."""
+    done = subprocess.run(
+        [sys.executable, "-I", str(path), *args], capture_output=True, text=True, cwd=path.parent
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == ""
+    return done
+
+
+def test_a_fitness_problems_policy_returns_what_its_fitness_function_saw(
+    problems_module, tmp_path, genome_grower
+):
+    import jax
+
+    from mbeann_jax.evaluation.function import network_forward
+
+    genome = genome_grower(2, 1, 4, rounds=3, seed=2)[3]  # hidden nodes, recurrent links
+    assert genome.n_nodes > 3
+    # An XOR run normalizes by default: its champion's normalizer is the identity, clip 5
+    # (nothing is observed), and the function backend passes the inputs as given anyway.
+    identity = {"mean": [0.0, 0.0], "std": [1.0, 1.0], "count": 0.01}
+    champion_path = _champion_file(tmp_path, "my_problems:XOR", genome, identity)
+    out = export_numpy(champion_path, tmp_path / "xor_policy.py")
+    module = _load(out, "policy_xor")
+    assert (module.TASK, module.KIND) == ("my_problems:XOR", "fitness")
+    assert not hasattr(module, "ACTION_LOW") and not hasattr(module, "OBS_MEAN")
+    policy = module.Policy()
+
+    x = np.array([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0], [30.0, -40.0]])
+    y = policy(x)
+    assert y.shape == (5, 1) and y.dtype == np.float64
+    net = transform([genome])
+    host = HostNetwork(net)
+    for row, expected in zip(x, y, strict=True):  # each row from the zero state, bit for bit
+        np.testing.assert_array_equal(host.step(host.initial_values(), row[None])[1][0], expected)
+    device = np.asarray(network_forward(net.take(0), x))  # what `forward` gave, in float32
+    np.testing.assert_allclose(y, device, rtol=1e-5, atol=1e-6)
+    assert policy(x[1]).shape == (1,) and policy(x.reshape(5, 1, 2)).shape == (5, 1, 1)
+    fitness = problems_module.xor_fitness(network_forward, net.take(0), jax.random.PRNGKey(0))
+    cases, targets = np.asarray(problems_module.CASES), np.asarray(problems_module.TARGETS)
+    mine = 4.0 - np.sum((policy(cases)[:, 0] - targets) ** 2)
+    assert float(fitness) == pytest.approx(mine, abs=1e-5)
+
+    said = _main(out).stdout  # no Gymnasium episodes of a task of the user's
+    assert "my_problems:XOR is a fitness function of its own" in said
+    assert f"outputs for the input [0.0, 0.0]: {policy([0.0, 0.0]).tolist()}" in said
+    said = _main(out, "--input", "1,0").stdout
+    assert f"outputs for the input [1.0, 0.0]: {policy([1.0, 0.0]).tolist()}" in said
+
+
+def test_an_own_envs_policy_acts_step_by_step_and_its_main_says_how(tmp_path, genome_grower):
+    genome = genome_grower(6, 2, 3, rounds=2, seed=4)[2]
+    rng = np.random.default_rng(0)
+    norm = {"mean": rng.normal(size=6), "std": rng.uniform(0.5, 2.0, 6), "count": 50.0}
+    as_json = {k: np.asarray(v).tolist() for k, v in norm.items()}
+    out = export_numpy(
+        _champion_file(tmp_path, "PointReach-v0", genome, as_json), tmp_path / "p.py"
+    )
+    module = _load(out, "policy_point_reach")
+    assert module.KIND == "env"
+    policy, host = module.Policy(), HostNetwork(transform([genome]))
+    values = host.initial_values()
+    for _ in range(5):  # the normalized, clipped inputs and the actions 2 y - 1, with state
+        obs = rng.normal(0.0, 20.0, 6)
+        values, y = host.step(values, network_inputs(obs, norm["mean"], norm["std"], 5.0)[None])
+        np.testing.assert_array_equal(policy(obs), outputs_to_actions(y[0]))
+    said = _main(out).stdout
+    assert "PointReach-v0 is an environment of its own, not a Gymnasium one" in said
+    first = module.Policy()([0.0] * 6).tolist()
+    assert f"first action for the input {[0.0] * 6}: {first}" in said

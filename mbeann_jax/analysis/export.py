@@ -22,6 +22,15 @@ read or converted without this library:
   the ``champions/`` folder, when there is one) for its ``__main__``, which plays episodes in
   ``gymnasium.make(task)`` when Gymnasium is installed.
 
+A champion of a task that is not a Gymnasium one is exported for what it was evaluated on
+(:func:`task_kind`): an env's (``PointReach-v0``, a brax env of the user's) acts as above, step
+by step, and its ``__main__`` prints its first action for an observation and how to call it; a
+:class:`~mbeann_jax.problems.FitnessProblem`'s ``Policy()(x)`` is what the fitness function's
+``forward(params, x)`` gave (the outputs in [0, 1] of one update from the zero state, for
+inputs of shape ``(..., n_inputs)`` as given: no normalizer, no action mapping), and its
+``__main__`` prints them for an input (``--input 0,1``). Telling the two apart imports the
+task's module, so a task of the user's is exported where its module can be imported.
+
 The exported policy's actions equal those of the library's host network bit for bit, so its
 returns in ``gymnasium.make`` equal :func:`mbeann_jax.analysis.replay.gymnasium_returns`
 episode for episode (``tests/test_export.py``). The MJX evaluator runs the float32 device
@@ -52,16 +61,45 @@ DEFAULT_OBS_CLIP = 5.0
 """The input clip of a normalized champion whose file and run name none (the replay's)."""
 
 
-def _run_settings(champion_path: Path) -> dict[str, Any]:
-    """The settings of the run a champion file belongs to (``../config.json``), or ``{}``."""
+def _run_record(champion_path: Path) -> dict[str, Any]:
+    """The ``config.json`` of the run a champion file belongs to (``../config.json``), or
+    ``{}``."""
     from mbeann_jax.formats.history_io import load_config
 
-    run_dir = champion_path.resolve().parent.parent
     if champion_path.resolve().parent.name != "champions":
         return {}
-    data = load_config(run_dir)
-    settings = data.get("config", data)
+    return load_config(champion_path.resolve().parent.parent)
+
+
+def _run_settings(record: dict[str, Any]) -> dict[str, Any]:
+    """The settings in a run's ``config.json`` (:func:`_run_record`), or ``{}``."""
+    settings = record.get("config", record)
     return settings if isinstance(settings, dict) else {}
+
+
+def task_kind(task: str, record: dict[str, Any] | None = None) -> str:
+    """What a champion's task evaluated it on, which decides what its export does.
+
+    Args:
+        task: the champion's task.
+        record: its run's ``config.json`` (for a name the run registered, its entry point).
+
+    Returns:
+        ``"gymnasium"`` (the paper's tasks: episodes in ``gymnasium.make``), ``"env"`` (another
+        env: observations in, actions ``2 y - 1`` out, step by step) or ``"fitness"`` (a
+        :class:`~mbeann_jax.problems.FitnessProblem`: its ``forward`` outputs).
+
+    Raises:
+        ValueError: when the task's module cannot be imported (a
+            :class:`~mbeann_jax.envs.TaskImportError`, naming it) or the task is unknown.
+    """
+    from mbeann_jax import problems
+    from mbeann_jax.evaluation.interface import PAPER_TASKS
+
+    if task in PAPER_TASKS:
+        return "gymnasium"
+    problems.register_recorded(task, record or {})
+    return "fitness" if problems.task_kind(task) == "fitness" else "env"
 
 
 def _float(x: Any) -> str:
@@ -156,6 +194,8 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
     Raises:
         FileError: when the file is missing, is not a champion file or is damaged (the message
             names the file).
+        ValueError: when the champion's task is not a Gymnasium one and its module cannot be
+            imported here (:func:`task_kind`).
     """
     import mbeann_jax
     from mbeann_jax.bridge.phenotype import GAIN
@@ -166,16 +206,29 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
     for key in ("task", "algorithm"):
         if not isinstance(champion.get(key), str):
             raise FileError(path, f"is not a champion file (no {key!r} entry)")
-    settings = _run_settings(path)
+    record = _run_record(path)
+    settings = _run_settings(record)
+    kind = task_kind(champion["task"], record)
     net = champion_network(champion)
-    norm = champion.get("normalizer")
+    # A FitnessProblem's forward takes its inputs as given (the run's normalizer stays unused).
+    norm = None if kind == "fitness" else champion.get("normalizer")
     fitness = champion.get("fitness")
     env_options = settings.get("env_options") or {}
     if not isinstance(env_options, dict):
         raise FileError(path.resolve().parent.parent / "config.json", "has a bad env_options")
     episode_steps = int(settings.get("episode_steps") or 1000)
     where = path.name if path.resolve().parent.name != "champions" else f"champions/{path.name}"
-    return _TEMPLATE.format(
+    usage, policy, main = {
+        "gymnasium": (_USAGE_GYMNASIUM + _STEP_NETWORK, _STEP_POLICY, _MAIN_GYMNASIUM),
+        "env": (_USAGE_ENV + _STEP_NETWORK, _STEP_POLICY, _MAIN_OWN_TASK),
+        "fitness": (_USAGE_FITNESS, _FITNESS_POLICY, _MAIN_OWN_TASK),
+    }[kind]
+    if kind == "fitness":
+        constants = _SIZES
+    else:
+        constants = _STEP_EPISODES + _SIZES + _STEP_INPUTS_ACTIONS
+    template = _HEADER + usage + _DOC_END + constants + _NETWORK + policy + main
+    return template.format(
         task=champion["task"],
         algorithm=champion["algorithm"],
         trial=champion.get("trial"),
@@ -184,6 +237,7 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
         source=where,
         version=mbeann_jax.__version__,
         task_repr=json.dumps(champion["task"]),
+        kind_repr=json.dumps(kind),
         env_options=repr(dict(env_options)),
         episode_steps=episode_steps,
         n_inputs=net["n_inputs"],
@@ -192,7 +246,7 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
         gain=_float(GAIN),
         mean=_vector(None if norm is None else norm["mean"]),
         std=_vector(None if norm is None else norm["std"]),
-        clip=repr(_input_clip(champion, settings)),
+        clip=repr(None if norm is None else _input_clip(champion, settings)),
         hidden=_node_table(net["hidden"]),
         outputs=_node_table(net["outputs"]),
     )
@@ -235,17 +289,38 @@ def export_numpy(
     return out
 
 
-_TEMPLATE = '''"""A standalone policy that needs numpy only: a {algorithm} champion of {task}.
+# The exported file, in parts: a Gymnasium task's policy plays episodes in gymnasium.make, another
+# env's policy is the same step-by-step network, and a FitnessProblem's gives the outputs that
+# its fitness function's forward gave. Filled in by str.format (literal braces doubled).
+
+_HEADER = '''"""A standalone policy that needs numpy only: a {algorithm} champion of {task}.
 
 Trial {trial}, generation {generation}, fitness {fitness}; exported by mbeann_jax {version} from
 {source}.
+'''
 
+_STEP_USAGE = """
     policy = Policy()
     policy.reset()              # at the start of every episode
     action = policy(obs)        # one environment step
+"""
 
+_USAGE_GYMNASIUM = (
+    _STEP_USAGE
+    + """
     python this_file.py --episodes 10    # plays them in gymnasium.make(TASK) (needs gymnasium)
+"""
+)
 
+_USAGE_ENV = (
+    _STEP_USAGE
+    + """
+TASK is an environment of its own, not a Gymnasium one: ``python this_file.py`` prints the
+first action for an observation (``--input``, default zeros).
+"""
+)
+
+_STEP_NETWORK = """
 The network (MBEANN's, float64 arithmetic over float32 parameters):
 
 * inputs ``x = clip((obs - OBS_MEAN) / OBS_STD, -OBS_CLIP, OBS_CLIP)``, or the raw observation
@@ -258,7 +333,28 @@ The network (MBEANN's, float64 arithmetic over float32 parameters):
   exp(-u))``;
 * the action is ``y * (ACTION_HIGH - ACTION_LOW) + ACTION_LOW`` of the outputs ``y`` in
   [0, 1].
+"""
 
+_USAGE_FITNESS = """
+    policy = Policy()
+    y = policy(x)               # the outputs, in [0, 1], for inputs x of shape (..., N_INPUTS)
+
+TASK is a fitness function of its own (a FitnessProblem), not an environment: ``policy(x)`` is
+what the fitness function's ``forward(params, x)`` gave it (to float32 rounding: the library
+computed in float32), and ``python this_file.py --input 0,1`` prints it for one input.
+
+The network (MBEANN's, float64 arithmetic over float32 parameters), per row of ``x``:
+
+* the N_INPUTS input slots take the row as given (no normalization), every other node's value
+  is 0;
+* every hidden node updates at once from the inputs and the zero hidden and output values, then
+  every output updates at once from the inputs, the new hidden values and the zero outputs:
+  ``v = sigmoid(GAIN * (sum - bias))`` with ``sum`` the node's weighted links summed in the
+  listed order, ``sigmoid(u) = 1 / (1 + exp(-u))``; recurrent links add nothing;
+* the result is the outputs ``y`` in [0, 1].
+"""
+
+_DOC_END = '''
 HIDDEN and OUTPUTS list ``(slot, bias, ((source slot, weight), ...))``; slots 0 .. N_INPUTS - 1
 are the inputs, the next N_OUTPUTS the outputs, then the hidden nodes. The values are float32
 numbers written exactly.
@@ -270,18 +366,27 @@ import sys
 import numpy as np
 
 TASK = {task_repr}
-ENV_OPTIONS = {env_options}
+KIND = {kind_repr}
+'''
+
+_STEP_EPISODES = """ENV_OPTIONS = {env_options}
 EPISODE_STEPS = {episode_steps}
-N_INPUTS = {n_inputs}
+"""
+
+_SIZES = """N_INPUTS = {n_inputs}
 N_OUTPUTS = {n_outputs}
 N_NODES = {n_nodes}
 GAIN = {gain}
-ACTION_LOW = -1.0
+"""
+
+_STEP_INPUTS_ACTIONS = """ACTION_LOW = -1.0
 ACTION_HIGH = 1.0
 OBS_MEAN = {mean}
 OBS_STD = {std}
 OBS_CLIP = {clip}
+"""
 
+_NETWORK = '''
 HIDDEN = {hidden}
 
 OUTPUTS = {outputs}
@@ -306,6 +411,21 @@ def _update(nodes, values):
     return out
 
 
+def _step(values, x):
+    """One two-phase update: the new node values and the outputs, from ``values`` and the
+    inputs ``x``."""
+    values = list(values)
+    values[:N_INPUTS] = x
+    new_hidden = _update(HIDDEN, values)
+    for k, (slot, _, _) in enumerate(HIDDEN):
+        values[slot] = new_hidden[k]
+    y = _update(OUTPUTS, values)
+    values[N_INPUTS : N_INPUTS + N_OUTPUTS] = y
+    return values, y
+'''
+
+_STEP_POLICY = '''
+
 class Policy:
     """The champion's network: ``reset()`` at each episode start, ``policy(obs) -> action``."""
 
@@ -328,16 +448,30 @@ class Policy:
 
     def __call__(self, obs):
         """One step: the action (float64 array of N_OUTPUTS) for the observation ``obs``."""
-        values = list(self.values)
-        values[:N_INPUTS] = self.inputs(obs).tolist()
-        new_hidden = _update(HIDDEN, values)
-        for k, (slot, _, _) in enumerate(HIDDEN):
-            values[slot] = new_hidden[k]
-        y = _update(OUTPUTS, values)
-        values[N_INPUTS : N_INPUTS + N_OUTPUTS] = y
-        self.values = values
+        self.values, y = _step(self.values, self.inputs(obs).tolist())
         return np.array(y) * (ACTION_HIGH - ACTION_LOW) + ACTION_LOW
+'''
 
+_FITNESS_POLICY = '''
+
+class Policy:
+    """The champion's network as its fitness function saw it: ``policy(x)`` gives the outputs
+    of one update from the zero state for each row of ``x`` (shape ``(..., N_INPUTS)``)."""
+
+    def reset(self):
+        """Nothing to do: every call starts from the zero state."""
+
+    def __call__(self, x):
+        """The outputs (float64, shape ``(..., N_OUTPUTS)``, in [0, 1]) for inputs ``x``."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape[-1:] != (N_INPUTS,):
+            raise ValueError(f"expected inputs of shape (..., {{N_INPUTS}}), got {{x.shape}}")
+        rows = x.reshape(-1, N_INPUTS)
+        y = [_step([0.0] * N_NODES, row.tolist())[1] for row in rows]
+        return np.array(y, dtype=np.float64).reshape(*x.shape[:-1], N_OUTPUTS)
+'''
+
+_MAIN_GYMNASIUM = '''
 
 def run_episodes(episodes=10, seed=0, max_steps=EPISODE_STEPS, env_options=None):
     """Returns of ``episodes`` episodes in ``gymnasium.make(TASK)``; episode i resets with
@@ -382,6 +516,39 @@ def main(argv=None):
     for i, r in enumerate(returns):
         print(f"episode {{i}} (seed {{args.seed + i}}): return {{r!r}}")
     print(f"mean return {{sum(returns) / len(returns)!r}} over {{len(returns)}} episodes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+'''
+
+_MAIN_OWN_TASK = '''
+
+def main(argv=None):
+    """``python this_file.py [--input X1,X2,...]``: the policy's output for one input."""
+    import argparse
+
+    fitness = KIND == "fitness"
+    what = "outputs" if fitness else "first action"
+    parser = argparse.ArgumentParser(description=f"the {{what}} of this {{TASK}} champion")
+    parser.add_argument(
+        "--input", default=None, metavar="X1,X2,...", help="N_INPUTS numbers (default all 0)"
+    )
+    args = parser.parse_args(argv)
+    try:
+        x = [0.0] * N_INPUTS if args.input is None else [float(v) for v in args.input.split(",")]
+    except ValueError:
+        x = None
+    if x is None or len(x) != N_INPUTS:
+        parser.error(f"--input takes {{N_INPUTS}} comma-separated numbers, got {{args.input!r}}")
+    if fitness:
+        print(f"{{TASK}} is a fitness function of its own, not an environment: Policy()(x)")
+        print("is what its forward(params, x) gave: the outputs for inputs x (..., N_INPUTS).")
+    else:
+        print(f"{{TASK}} is an environment of its own, not a Gymnasium one: play it with")
+        print("policy = Policy(), policy.reset() at each episode start, action = policy(obs).")
+    print(f"{{what}} for the input {{x}}: {{Policy()(x).tolist()}}")
     return 0
 
 

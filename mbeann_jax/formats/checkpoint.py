@@ -28,14 +28,21 @@ never by looking up a name read from the file.
 
 orbax refuses zero-size arrays, so those are left out of ``arrays`` and listed (dtype and
 shape) in ``meta["empty"]``.
+
+A restore that fails on a damaged file leaves reads of the other files in flight, which end
+after orbax has closed their event loop; the ``RuntimeError: Event loop is closed`` that each
+then raises, which Python would print as a traceback, is logged at DEBUG level instead
+(:func:`quiet_closed_loop_callbacks`).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import shutil
+import sys
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -45,6 +52,8 @@ import numpy as np
 
 from mbeann_jax.formats.files import FileWarning
 from mbeann_jax.genomes.genome import Genome
+
+LOGGER = logging.getLogger("mbeann_jax.formats")
 
 FORMAT = "mbeann_jax.checkpoint"
 VERSION = 2
@@ -390,6 +399,45 @@ def latest_step(directory: str | os.PathLike[str]) -> int | None:
     return steps[-1] if steps else None
 
 
+def _closed_loop_callback(unraisable: Any) -> bool:
+    """Whether an unraisable error is a read's call into an event loop that has closed."""
+    import traceback
+
+    error = unraisable.exc_value
+    if unraisable.object is not None or not isinstance(error, RuntimeError):
+        return False
+    frames = traceback.extract_tb(unraisable.exc_traceback)
+    return str(error) == "Event loop is closed" and any(
+        f.name == "call_soon_threadsafe" for f in frames
+    )
+
+
+def quiet_closed_loop_callbacks() -> None:
+    """Log, instead of printing, the errors of reads that end after their event loop closed.
+
+    When a restore fails on a damaged file, orbax closes its asyncio event loop while
+    tensorstore still reads the checkpoint's other files; as each read ends, tensorstore calls
+    the closed loop's ``call_soon_threadsafe``, whose ``RuntimeError: Event loop is closed``
+    Python prints as a traceback (dozens of lines around the warning that names the damaged
+    checkpoint, although the restore's result is right). Those errors go to :data:`LOGGER` at
+    DEBUG level; every other unraisable error keeps its handling. Installed once per process.
+    """
+    previous = sys.unraisablehook
+    if getattr(previous, "_mbeann_closed_loop", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        if _closed_loop_callback(unraisable):
+            LOGGER.debug(
+                "a checkpoint read ended after its event loop closed: %r", unraisable.exc_value
+            )
+            return
+        previous(unraisable)
+
+    hook._mbeann_closed_loop = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
+
+
 def restore_checkpoint(
     directory: str | os.PathLike[str], step: int | None = None
 ) -> tuple[dict[str, Any], dict[str, Any], int]:
@@ -422,6 +470,7 @@ def restore_checkpoint(
             f"no checkpoint of generation {step} in {directory} (complete checkpoints: {have})"
         )
     where = f"checkpoint {step} in {directory}"
+    quiet_closed_loop_callbacks()  # a damaged file's restore leaves reads in flight
     mngr = _manager(directory)
     try:
         try:

@@ -69,6 +69,8 @@ def read_history(path: str | os.PathLike[str]) -> History:
 
     Raises:
         ValueError: if the file has no header or lacks a required column.
+        FileError: if a cell is not a number (the message names the file, the row and the
+            column); a ValueError too.
         FileNotFoundError: if the file does not exist.
     """
     from mbeann_jax.formats.files import read_csv
@@ -84,11 +86,27 @@ def read_history(path: str | os.PathLike[str]) -> History:
     out: History = {}
     for j, name in enumerate(header):
         cells = [r[j].strip() if j < len(r) else "" for r in rows]
-        if name in _INT_COLUMNS:
-            out[name] = np.array([int(float(c)) if c else -1 for c in cells], dtype=np.int64)
-        else:
-            out[name] = np.array([float(c) if c else np.nan for c in cells], dtype=np.float64)
+        values = [_cell(path, i + 1, name, c) for i, c in enumerate(cells)]
+        out[name] = np.array(values, dtype=np.int64 if name in _INT_COLUMNS else np.float64)
     return out
+
+
+def _cell(path: Path, row: int, name: str, cell: str) -> int | float:
+    """One ``history.csv`` cell: an int in the integer columns (empty: -1), else a float
+    (empty: NaN); not a number, a :class:`~mbeann_jax.formats.files.FileError` naming the
+    file, the row (counted after the header) and the column."""
+    whole = name in _INT_COLUMNS
+    if not cell:
+        return -1 if whole else np.nan
+    try:
+        return int(float(cell)) if whole else float(cell)
+    except (ValueError, OverflowError):
+        from mbeann_jax.formats.files import FileError
+
+        kind = "an integer" if whole else "a number"
+        raise FileError(
+            path, f"row {row} (after the header), column {name!r}: {cell!r} is not {kind}"
+        ) from None
 
 
 def history_from_rows(rows: Iterable[Mapping[str, Any]]) -> History:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from mbeann_jax.algorithms.mbeann import Champion, History, MBEANNState, TrialState, append_csv
+from mbeann_jax.envs import TaskImportError
 from mbeann_jax.formats import checkpoint as ckpt
 from mbeann_jax.formats.files import OPENAI_ES_FORMAT, FileError, run_record
 from mbeann_jax.genomes.genome import Genome
@@ -32,16 +33,23 @@ from mbeann_jax.settings.config import Config
 
 
 def _versions() -> dict[str, str]:
+    """The versions of the run's libraries; the installed ones, read without importing them
+    (importing brax would import mujoco-mjx, slow, and noisy without Warp)."""
+    from importlib import metadata
+
     import jax
 
     from mbeann_jax import __version__
 
     out = {"mbeann_jax": __version__, "jax": jax.__version__, "numpy": np.__version__}
-    for mod in ("mujoco", "brax", "orbax.checkpoint"):
+    for mod, dist in (
+        ("mujoco", "mujoco"),
+        ("brax", "brax"),
+        ("orbax.checkpoint", "orbax-checkpoint"),
+    ):
         try:
-            m = __import__(mod, fromlist=["__version__"])
-            out[mod] = str(getattr(m, "__version__", "?"))
-        except ImportError:  # pragma: no cover
+            out[mod] = metadata.version(dist)
+        except metadata.PackageNotFoundError:  # pragma: no cover
             pass
     out["python"] = sys.version.split()[0]
     return out
@@ -104,6 +112,8 @@ def read_run_config(run_dir: str | os.PathLike[str]) -> tuple[Config, int, int]:
         FileError: as :func:`~mbeann_jax.formats.files.run_record`, and when ``config.json``
             is an OpenAI-ES run's, lacks an entry, or holds an invalid setting (an unknown
             ``env_options`` key included).
+        ValueError: when the task's module (a ``module:attr`` task of the user's) cannot be
+            imported here; the message names the module and says where it was looked for.
     """
     data = run_record(run_dir)
     path = Path(run_dir) / "config.json"
@@ -123,6 +133,10 @@ def read_run_config(run_dir: str | os.PathLike[str]) -> tuple[Config, int, int]:
         if isinstance(data["config"], dict):
             register_recorded(data["config"].get("task"), data)
         config = Config.from_json(data["config"])
+    except TaskImportError as e:  # the record is fine; the task's module is not found here
+        raise ValueError(
+            f"{run_dir} is a run of the task {e.task!r}, which cannot be loaded here: {e.reason}"
+        ) from None
     except (ValueError, TypeError, OverflowError) as e:
         raise FileError(path, f"holds an invalid run configuration: {e}") from None
     problem = env_options_problem(config.task, config.env_options)
