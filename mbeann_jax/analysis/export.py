@@ -210,23 +210,19 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
     settings = _run_settings(record)
     kind = task_kind(champion["task"], record)
     net = champion_network(champion)
-    # A FitnessProblem's forward takes its inputs as given (the run's normalizer stays unused).
-    norm = None if kind == "fitness" else champion.get("normalizer")
+    norm = champion.get("normalizer")  # unused by a FitnessProblem's (inputs as given)
     fitness = champion.get("fitness")
     env_options = settings.get("env_options") or {}
     if not isinstance(env_options, dict):
         raise FileError(path.resolve().parent.parent / "config.json", "has a bad env_options")
     episode_steps = int(settings.get("episode_steps") or 1000)
     where = path.name if path.resolve().parent.name != "champions" else f"champions/{path.name}"
-    usage, policy, main = {
-        "gymnasium": (_USAGE_GYMNASIUM + _STEP_NETWORK, _STEP_POLICY, _MAIN_GYMNASIUM),
-        "env": (_USAGE_ENV + _STEP_NETWORK, _STEP_POLICY, _MAIN_OWN_TASK),
-        "fitness": (_USAGE_FITNESS, _FITNESS_POLICY, _MAIN_OWN_TASK),
+    step = _STEP_EPISODES + _SIZES + _STEP_INPUTS_ACTIONS  # a step policy's constants
+    usage, constants, policy, main = {
+        "gymnasium": (_USAGE_GYMNASIUM + _STEP_NETWORK, step, _STEP_POLICY, _MAIN_GYMNASIUM),
+        "env": (_USAGE_ENV + _STEP_NETWORK, step, _STEP_POLICY, _MAIN_OWN_TASK),
+        "fitness": (_USAGE_FITNESS, _SIZES, _FITNESS_POLICY, _MAIN_OWN_TASK),
     }[kind]
-    if kind == "fitness":
-        constants = _SIZES
-    else:
-        constants = _STEP_EPISODES + _SIZES + _STEP_INPUTS_ACTIONS
     template = _HEADER + usage + _DOC_END + constants + _NETWORK + policy + main
     return template.format(
         task=champion["task"],
@@ -246,7 +242,7 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
         gain=_float(GAIN),
         mean=_vector(None if norm is None else norm["mean"]),
         std=_vector(None if norm is None else norm["std"]),
-        clip=repr(None if norm is None else _input_clip(champion, settings)),
+        clip=repr(_input_clip(champion, settings)),
         hidden=_node_table(net["hidden"]),
         outputs=_node_table(net["outputs"]),
     )
@@ -533,7 +529,7 @@ def main(argv=None):
     what = "outputs" if fitness else "first action"
     parser = argparse.ArgumentParser(description=f"the {{what}} of this {{TASK}} champion")
     parser.add_argument(
-        "--input", default=None, metavar="X1,X2,...", help="N_INPUTS numbers (default all 0)"
+        "--input", default=None, metavar="X1,X2,...", help=f"{{N_INPUTS}} numbers (default all 0)"
     )
     args = parser.parse_args(argv)
     try:
