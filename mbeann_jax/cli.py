@@ -130,7 +130,8 @@ def _add_champions_alias(parser: argparse.ArgumentParser) -> None:
         dest="save_generation_champions",
         action="store_false",
         default=None,
-        help="only the best-ever champion files (same as --no-save-generation-champions)",
+        help="only the best-ever and the final generation's champion files (same as "
+        "--no-save-generation-champions)",
     )
 
 

@@ -177,6 +177,43 @@ def test_resume_equals_uninterrupted(grow_config, two_trial_run, tmp_path):
     assert resume(out, progress=False).evolution_rows() == full.evolution_rows()
 
 
+def test_without_generation_champions_the_final_generation_is_kept(tmp_path):
+    # Native MuJoCo (nothing to compile): each trial's best-ever champion, and the champion
+    # of the final generation, also for a run interrupted and resumed, or extended later.
+    config = presets.paper(
+        "Hopper-v5",
+        "mbeann",
+        population=4,
+        generations=3,
+        episode_steps=10,
+        backend="mujoco",
+        threads=1,
+        checkpoint_every=1,
+        save_generation_champions=False,
+    )
+
+    def files(out):
+        return {p.name: json.loads(p.read_text()) for p in (out / "champions").iterdir()}
+
+    full = run(config, trials=2, seed=1, out=tmp_path / "full", progress=False)
+    out = tmp_path / "resumed"
+    run(config, trials=2, seed=1, out=out, stop_after=2, progress=False)
+    assert not [n for n in files(out) if "_gen" in n]  # not the final generation yet
+    resume(out, progress=False)
+    final = {f"trial{k:02d}_gen0002.json" for k in range(2)}
+    assert set(files(tmp_path / "full")) == final | {"trial00_best.json", "trial01_best.json"}
+    assert files(out) == files(tmp_path / "full")
+    for k in range(2):
+        last = [r for r in full.rows if r["trial"] == k][-1]
+        assert files(out)[f"trial{k:02d}_gen0002.json"]["fitness"] == last["best"]
+    # Extended by a generation: its final generation's files too; the earlier ones stay.
+    resume(out, generations=4, progress=False)
+    assert {n for n in files(out) if "_gen" in n} == final | {
+        "trial00_gen0003.json",
+        "trial01_gen0003.json",
+    }
+
+
 def test_a_hand_written_init_ask_tell_loop_equals_run(grow_config, two_trial_run):
     import pickle
 

@@ -5,7 +5,9 @@ beside them, on native MuJoCo Hopper-v5) written by the release whose checkpoint
 and stopped after two of four generations, with a checkpoint. ``expected.json`` holds what the
 same release wrote for the uninterrupted experiment: every non-timing column of every
 ``history.csv`` row, and a digest of every champion. Resuming with the current code must give
-exactly those (the native backend is bitwise deterministic).
+exactly those (the native backend is bitwise deterministic). The release wrote no
+``env_steps_executed`` column and, without generation champions, no champion of the final
+generation: the resumed run adds both (checked by :func:`_check_additions`).
 """
 
 from __future__ import annotations
@@ -43,12 +45,36 @@ ARGS = dict(
 )
 
 
+ADDED = ("compiles", "env_steps_executed")
+"""Columns left out of the comparison: machine-dependent, or added after the release."""
+
+
 def _rows(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return [
-            {k: v for k, v in r.items() if not (k.startswith("time_") or k == "compiles")}
+            {k: v for k, v in r.items() if not (k.startswith("time_") or k in ADDED)}
             for r in csv.DictReader(f)
         ]
+
+
+def _check_additions(run_dir: Path, resumed_from: int) -> None:
+    """The rows from the resume on have ``env_steps_executed`` (= ``env_steps`` on native
+    MuJoCo), the release's rows have it empty; the final generation's champion of each trial
+    is written (its fitness the history's ``best`` of that row)."""
+    with open(run_dir / "history.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        old = int(r["generation"]) < resumed_from
+        assert r["env_steps_executed"] == ("" if old else r["env_steps"]), r
+    last = {}
+    for r in rows:
+        last[int(r["trial"])] = r  # the history is in generation order
+    names = {p.name for p in (run_dir / "champions").glob("*_gen*.json")}
+    assert names == {f"trial{k:02d}_gen{int(r['generation']):04d}.json" for k, r in last.items()}
+    for k, r in last.items():
+        name = f"trial{k:02d}_gen{int(r['generation']):04d}.json"
+        d = json.loads((run_dir / "champions" / name).read_text())
+        assert d["fitness"] == float(r["best"])
 
 
 def _champion_digest(path: Path) -> str:
@@ -59,7 +85,7 @@ def _champion_digest(path: Path) -> str:
 
 def _check(run_dir: Path, expected: dict) -> None:
     assert _rows(run_dir / "history.csv") == expected["history"]
-    champions = sorted((run_dir / "champions").glob("*.json"))
+    champions = sorted(p for p in (run_dir / "champions").glob("*.json") if "_gen" not in p.name)
     assert {p.name: _champion_digest(p) for p in champions} == expected["champions"]
 
 
@@ -74,16 +100,22 @@ def format1(tmp_path: Path) -> tuple[Path, dict]:
 
 def test_format1_experiment_resumes_to_the_uninterrupted_result(format1) -> None:
     out, expected = format1
+    resumed_from = {}
     for algorithm in expected:  # the fixture really is a partial run
-        assert len(_rows(out / algorithm / "history.csv")) < len(expected[algorithm]["history"])
+        rows = _rows(out / algorithm / "history.csv")
+        assert len(rows) < len(expected[algorithm]["history"])
+        resumed_from[algorithm] = 1 + max(int(r["generation"]) for r in rows)
     result = experiment(out=out, **ARGS)
     assert result.complete
     assert result.actions == {a: "resumed" for a in expected}
     for algorithm, want in expected.items():
         _check(out / algorithm, want)
+        _check_additions(out / algorithm, resumed_from[algorithm])
 
 
 def test_format1_run_directory_resumes_alone(format1) -> None:
     out, expected = format1
+    resumed_from = len({r["generation"] for r in _rows(out / "split-mbeann" / "history.csv")})
     resume(out / "split-mbeann", progress=False)
     _check(out / "split-mbeann", expected["split-mbeann"])
+    _check_additions(out / "split-mbeann", resumed_from)

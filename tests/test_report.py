@@ -109,6 +109,30 @@ def test_report_synthetic(tmp_path: Path) -> None:
     assert rep.link_tables["Walker2d-v5"] is None  # one algorithm there
 
 
+def test_report_gives_each_runs_env_steps_and_evaluation_seconds(tmp_path: Path) -> None:
+    d = _write_run(tmp_path, "Hopper-v5", "mbeann", 2, 3, 0)  # env_steps 100 (g + 1) per row
+    h = read_history(d / "history.csv")
+    # A history from before env_steps_executed, resumed at generation 1 (the column empty on
+    # the older rows); time_eval is the generation's, repeated on each trial's row.
+    h["env_steps_executed"] = np.where(h["generation"] >= 1, 3 * h["env_steps"], np.nan)
+    h["time_eval"] = 0.5 * (h["generation"] + 1.0)
+    write_history(d / "history.csv", h)
+    rep = report([d], tmp_path / "out")
+    cost = json.loads(rep.json_path.read_text())["tasks"]["Hopper-v5"]["cost"]
+    assert cost == {
+        "mbeann": [
+            {
+                "run": str(d),
+                "env_steps_taken": 1200,
+                "env_steps_executed": 3000,
+                "executed_over_taken": 3.0,  # over the rows that have both
+                "eval_seconds": 3.0,
+            }
+        ]
+    }
+    assert f"| MBEANN | `{d}` | 1,200 | 3,000 | 3.000 | 3.0 |" in rep.markdown_path.read_text()
+
+
 def test_find_run_dirs(tmp_path: Path) -> None:
     a = _write_run(tmp_path / "exp", "Hopper-v5", "mbeann", 2, 2, 0)
     b = _write_run(tmp_path / "exp", "Hopper-v5", "in-mbeann", 2, 2, 1)

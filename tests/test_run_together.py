@@ -55,23 +55,25 @@ def _csv(path):
 @pytest.fixture(scope="module")
 def together(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("together")
-    calls = []
+    calls, executed = [], []
     real = driver.step
 
     def spy(runs, evaluator):
         calls.append(tuple(r.config.algorithm for r in runs))
-        return real(runs, evaluator)
+        told, result, rows = real(runs, evaluator)
+        executed.append(result.executed_steps)  # the device call's, all runs together
+        return told, result, rows
 
     driver.step = spy
     try:
         histories = run_together(_requests(tmp), progress=False)
     finally:
         driver.step = real
-    return tmp, histories, calls
+    return tmp, histories, calls, executed
 
 
 def test_shared_batches_give_each_run_its_own_results(together):
-    tmp, histories, _ = together
+    tmp, histories, _, _ = together
     for req, hist in zip(_requests(tmp), histories, strict=True):
         alone = run(req.config, req.trials, req.seed, progress=False)
         assert len(hist) == req.trials * req.config.generations
@@ -92,16 +94,35 @@ def test_capacity_column_is_the_runs_own_whatever_shares_its_batch(tmp_path):
     assert {r["capacity"] for r in alone[1].rows} == {32}
     for a, b in zip(together, alone, strict=True):
         assert a.evolution_rows() == b.evolution_rows()
+    for h in (*together, *alone):  # native MuJoCo steps only running episodes
+        assert [r["env_steps_executed"] for r in h.rows] == [r["env_steps"] for r in h.rows]
 
 
 def test_every_algorithm_shares_each_generation_batch(together):
-    _, _, calls = together
+    _, _, calls, _ = together
     # Generations 0-2: all three together; 3-4: IN-MBEANN has finished.
     assert calls == [("split-mbeann", "in-mbeann", "mbeann")] * 3 + [("split-mbeann", "mbeann")] * 2
 
 
+def test_executed_env_steps_of_a_joint_mjx_batch_add_up_to_the_calls(together):
+    tmp, histories, _, executed = together
+    # The lockstep batch steps every episode (and padding row) until its loop ends: each
+    # trial's executed steps are at least its taken ones, and the rows of all runs of one
+    # device call (generation g: one call) add up to exactly that call's executed steps.
+    rows = [r for h in histories for r in h.rows]
+    assert all(r["env_steps_executed"] >= r["env_steps"] for r in rows)
+    assert sum(r["env_steps_executed"] for r in rows) > sum(r["env_steps"] for r in rows)
+    per_call = [
+        sum(r["env_steps_executed"] for r in rows if r["generation"] == g) for g in range(5)
+    ]
+    assert per_call == executed
+    with open(tmp / "split" / "history.csv") as f:
+        written = [int(r["env_steps_executed"]) for r in csv.DictReader(f)]
+    assert written == [r["env_steps_executed"] for r in histories[0].rows]
+
+
 def test_interrupted_shared_run_resumes_to_the_same_files(together, tmp_path):
-    full_dir, full, _ = together
+    full_dir, full, _, _ = together
     partial = run_together(_requests(tmp_path), progress=False, stop_after=3)
     assert [len(h) for h in partial] == [6, 3, 6]
     # Checkpoints every 2 generations: SPLIT and MBEANN resume from generation 2, IN-MBEANN
@@ -338,7 +359,7 @@ def test_experiment_time_limit_gives_the_es_baseline_calls_of_its_own(tmp_path, 
 
 
 def test_time_limit_stops_cleanly_with_a_checkpoint(together, tmp_path, caplog):
-    full_dir, full, _ = together
+    full_dir, full, _, _ = together
     # Any limit shorter than a generation: one generation runs, then every run checkpoints.
     partial = run_together(_requests(tmp_path), progress=False, time_limit=1e-9)
     assert [len(h) for h in partial] == [2, 1, 2]

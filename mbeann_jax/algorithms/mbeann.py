@@ -83,7 +83,14 @@ HISTORY_COLUMNS: tuple[str, ...] = (
 )
 """Columns of ``history.csv`` (the documented ones, then the extras)."""
 
-TIMING_COLUMNS = ("time_eval", "time_host", "time_compile", "time_transfer", "compiles")
+TIMING_COLUMNS = (
+    "time_eval",
+    "time_host",
+    "time_compile",
+    "time_transfer",
+    "compiles",
+    "env_steps_executed",
+)
 """Columns that depend on the machine or on the batch (not on the evolution itself)."""
 
 GROUP_ELITE, GROUP_TOPOLOGY, GROUP_PARAMETER = 0, 1, 2
@@ -439,6 +446,7 @@ def _tell_trial(
         "mean_links": float(np.mean([x.n_links for x in pop])),
         "mean_operons": float(np.mean([x.n_operons for x in pop])),
         "env_steps": int(result.lengths[sl].sum()),
+        "env_steps_executed": int(result.executed_by_episode()[sl].sum()),
         "n_diverged": int(nonfinite.sum()),
         "best_ever": float(best_ever) if math.isfinite(best_ever) else math.nan,
     }

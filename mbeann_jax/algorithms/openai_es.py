@@ -357,6 +357,7 @@ def tell(state: ESRunState, result: EvalResult) -> ESRunState:
             u = use[k]
             stats[k].increment(osum[k][u].sum(0), osq[k][u].sum(0), ocnt[k][u].sum())
     env_steps = result.lengths.reshape(k_trials, m).sum(axis=1)
+    executed = result.executed_by_episode().reshape(k_trials, m).sum(axis=1)
     env_steps_total = state.env_steps_total + np.where(state.active, env_steps, 0)
     jax.block_until_ready(es)
 
@@ -382,6 +383,7 @@ def tell(state: ESRunState, result: EvalResult) -> ESRunState:
             mean_links=float(top.n_links),
             mean_operons=float(top.n_operons),
             env_steps=int(env_steps[k]),
+            env_steps_executed=int(executed[k]),
             n_diverged=int(np.sum(~np.isfinite(fitness[k]))),
             best_ever=float(best_fit[k]) if np.isfinite(best_fit[k]) else math.nan,
             center=float(fitness[k, 2 * n]) if config.eval_center else math.nan,

@@ -18,6 +18,9 @@ pooled as more trials), this writes into ``out_dir``:
   (factor = number of pairs) at ``alpha`` (0.05 in the paper); then the same summary and tests
   for the links of each trial's final best individual (the paper states its topology claims
   from the figures only; the tests say which differences the trials support);
+  Per run, its cost (:func:`run_cost`): the env steps its episodes took and those the device
+  executed (``history.csv``'s ``env_steps`` and ``env_steps_executed``, summed), their ratio
+  (the lockstep batch's waste) and its evaluation seconds (``time_eval``, once per generation);
 * ``report.json``: the same numbers for programs.
 
 With ``gymnasium_episodes=N`` (> 0), each algorithm's best-ever champion (the fittest over all
@@ -344,6 +347,66 @@ def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
     return notes
 
 
+def run_cost(run: RunData) -> dict[str, Any]:
+    """What a run's evaluations cost, from its ``history.csv``.
+
+    Args:
+        run: the loaded run directory.
+
+    Returns:
+        ``{"run", "env_steps_taken", "env_steps_executed", "executed_over_taken",
+        "eval_seconds"}``: the sums of ``env_steps`` and ``env_steps_executed`` over the rows,
+        executed / taken over the rows that have both (an older history has no
+        ``env_steps_executed``: None, or the rows from a resume on), and the sum of
+        ``time_eval`` over the generations (the value of a generation's evaluator call,
+        repeated on each trial's row, is counted once; runs evaluated together share it).
+        None where the history lacks the column.
+    """
+    h = run.history
+    taken = h.get("env_steps")
+    executed = h.get("env_steps_executed")
+    out: dict[str, Any] = {"run": str(run.path)}
+    out["env_steps_taken"] = None if taken is None else int(np.nansum(taken))
+    ratio = total = None
+    if taken is not None and executed is not None:
+        both = np.isfinite(taken) & np.isfinite(executed)
+        if both.any():
+            total = int(executed[both].sum())
+            took = float(taken[both].sum())
+            ratio = total / took if took > 0 else None
+    out["env_steps_executed"], out["executed_over_taken"] = total, ratio
+    seconds = None
+    if "time_eval" in h:
+        per_gen = [h["time_eval"][h["generation"] == g] for g in np.unique(h["generation"])]
+        finite = [v[np.isfinite(v)] for v in per_gen]
+        seconds = float(sum(v.max() for v in finite if v.size))
+    out["eval_seconds"] = seconds
+    return out
+
+
+def _cost_rows(costs: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """The markdown table of :func:`run_cost` per run."""
+
+    def cell(v: Any, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    rows = [
+        "Cost per run (env steps: taken by the episodes, executed by the device):",
+        "",
+        "| algorithm | run directory | env steps taken | env steps executed | executed / taken "
+        "| evaluation s |",
+        "| --- | --- | ---: | ---: | ---: | ---: |",
+    ]
+    for alg, cs in costs.items():
+        for c in cs:
+            rows.append(
+                f"| {plot.label_of(alg)} | `{c['run']}` | {cell(c['env_steps_taken'], ',')} "
+                f"| {cell(c['env_steps_executed'], ',')} "
+                f"| {cell(c['executed_over_taken'], '.3f')} | {cell(c['eval_seconds'], '.1f')} |"
+            )
+    return rows
+
+
 def _shared_seeds(runs: Sequence[RunData]) -> list[int]:
     """Trial seeds that occur in more than one of ``runs`` (sorted)."""
     runs_with = collections.Counter(
@@ -479,6 +542,8 @@ def report(
         notes += unusable
         if notes:
             md += [""] + [f"> **Warning:** {n}" for n in notes]
+        costs = {a: [run_cost(r) for r in by_task[task][a]] for a in groups}
+        md += [""] + _cost_rows(costs)
         md += ["", "Final best fitness (best of the final generation, one value per trial):", ""]
         md += _summary_rows(final)
         md += [""]
@@ -549,6 +614,7 @@ def report(
             "tests": table.as_dicts() if table is not None else [],
             "n_pairs": table.n_pairs if table is not None else 0,
             "warnings": notes,
+            "cost": costs,
             "final_links": {a: v.tolist() for a, v in links.items()},
             "link_tests": link_table.as_dicts() if link_table is not None else [],
             "gymnasium_replays": replays.get(task, {}),

@@ -384,6 +384,9 @@ class EvalResult:
             backends that step only running episodes.
         slots: the number of queue slots the call ran (None: a lockstep batch, or a backend
             without slots).
+        episode_executed: (B,) int64 each episode's share of ``executed_steps`` when the
+            result is a part of a larger batch's (:meth:`episodes` sets it); None: computed
+            from the batch (:meth:`executed_by_episode`).
     """
 
     returns: np.ndarray
@@ -399,11 +402,34 @@ class EvalResult:
     steps_run: int | None = None
     executed_steps: int | None = None
     slots: int | None = None
+    episode_executed: np.ndarray | None = None
 
     @property
     def env_steps(self) -> int:
         """Total environment steps of the batch."""
         return int(np.sum(self.lengths))
+
+    def executed_by_episode(self) -> np.ndarray:
+        """Each episode's share of the env steps the device computed (``history.csv``'s
+        ``env_steps_executed`` is the sum over a trial's episodes).
+
+        A backend that steps only running episodes (``executed_steps`` None) computed an
+        episode's own steps: its length. Otherwise the call's ``executed_steps`` is split
+        evenly over its B episodes, padding and idle slots included, in whole steps:
+        episode i gets ``floor(E (i + 1) / B) - floor(E i / B)``, so the shares of any
+        partition of the batch add up to exactly E (on the lockstep batch every episode's
+        share is ``steps_run`` plus its part of the padding rows' steps).
+
+        Returns:
+            (B,) int64.
+        """
+        if self.episode_executed is not None:
+            return np.asarray(self.episode_executed, np.int64)
+        if self.executed_steps is None:
+            return np.asarray(self.lengths, np.int64)
+        b = len(self.lengths)
+        edges = np.arange(b + 1, dtype=np.int64) * int(self.executed_steps) // max(b, 1)
+        return np.diff(edges)
 
     def episodes(self, sl: slice) -> EvalResult:
         """The result of the episodes ``sl`` of the batch (the batch's timings kept).
@@ -412,10 +438,12 @@ class EvalResult:
             sl: a slice of the batch.
 
         Returns:
-            A result whose per-episode arrays are cut to ``sl``.
+            A result whose per-episode arrays (and episodes' shares of the executed steps,
+            :meth:`executed_by_episode`) are cut to ``sl``.
         """
         per_episode = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
-        return dataclasses.replace(self, **{f: getattr(self, f)[sl] for f in per_episode})
+        part = {f: getattr(self, f)[sl] for f in per_episode}
+        return dataclasses.replace(self, **part, episode_executed=self.executed_by_episode()[sl])
 
 
 @dataclasses.dataclass

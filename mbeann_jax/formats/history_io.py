@@ -39,12 +39,21 @@ HISTORY_COLUMNS: tuple[str, ...] = (
     "mean_links",
     "mean_operons",
     "env_steps",
+    "env_steps_executed",
     "time_eval",
     "time_host",
     "time_compile",
     "time_transfer",
 )
-"""The documented columns of ``history.csv``, in order."""
+"""The documented columns of ``history.csv``, in order (``docs/architecture.md``).
+
+``env_steps`` is the env steps a trial's episodes of the generation took; ``env_steps_executed``
+the env steps the device computed for them: equal on the native MuJoCo and the function
+backends; on MJX each evaluator call's executed steps (padding and finished lanes included)
+split evenly over the call's episodes, so that the rows of all runs that shared a call add up
+to the call's executed steps (the rule: ``docs/formats.md``, "history.csv: env steps taken
+and executed"; :meth:`mbeann_jax.evaluation.interface.EvalResult.executed_by_episode`). A
+history written before the column existed has it empty (NaN when read) on those rows."""
 
 REQUIRED_COLUMNS: tuple[str, ...] = ("generation", "trial", "best")
 """Columns the figures and statistics cannot do without."""

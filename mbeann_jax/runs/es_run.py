@@ -27,7 +27,9 @@ yet) starts again.
 
 Champion files have MBEANN's format (``{"task", "algorithm", "trial", "generation",
 "fitness", "genome", "normalizer"}``): ``trial{k:02d}_gen{g:04d}.json`` is the best perturbed
-network of generation g (with the statistics that generation ran with),
+network of generation g (with the statistics that generation ran with; without
+``save_generation_champions``, only of each trial's last generation: the run's last one, or the
+one that spent the trial's env-step budget),
 ``trial{k:02d}_best.json`` the best ever, and ``trial{k:02d}_final_center.json`` the final
 unperturbed parameters theta with the final statistics (``fitness`` null: not evaluated).
 """
@@ -245,7 +247,7 @@ class _ESRun(AlgorithmRun):
             ):
                 self.writer.row(row)
                 args = (c.trial, c.generation, c.fitness, c.params, c.stat)
-                if self.config.save_generation_champions:
+                if self.config.save_generation_champions or self._last_of(c.trial):
                     self.writer.champion(f"trial{c.trial:02d}_gen{c.generation:04d}", *args)
                 if improved:
                     self.writer.champion(f"trial{c.trial:02d}_best", *args)
@@ -255,6 +257,11 @@ class _ESRun(AlgorithmRun):
         if self.done or (self.every > 0 and self.state.generation % self.every == 0):
             self.checkpoint()
         return rows
+
+    def _last_of(self, trial: int) -> bool:
+        """Whether the generation just told was the trial's last (the run's last generation,
+        or the one that spent its env-step budget): its champion file is always written."""
+        return bool(self.done or not self.state.active[trial])
 
     def champions(self, told: Told, after: ESRunState) -> list[Champion]:
         """Per trial that advanced, the generation's best perturbed network (as the genome of

@@ -312,9 +312,9 @@ class _ActiveRun(AlgorithmRun):
         run_dir = self.run_dir
         if run_dir is None:
             return rows
-        run_dir.champions_of(mbeann.champions(told.asked, self.state))
-        run_dir.append(rows)
         every, g = self.config.checkpoint_every, self.state.generation
+        run_dir.champions_of(mbeann.champions(told.asked, self.state), g == self.config.generations)
+        run_dir.append(rows)
         if g == self.config.generations or (every > 0 and g % every == 0):
             self.checkpoint()
         return rows

@@ -184,11 +184,14 @@ class RunDirectory:
     def append(self, rows: list[dict[str, Any]]) -> None:
         append_csv(self.history, rows)
 
-    def champions_of(self, champions: list[tuple[Champion, Champion | None]]) -> None:
+    def champions_of(
+        self, champions: list[tuple[Champion, Champion | None]], final: bool = False
+    ) -> None:
         """Write a generation's champion files (``mbeann.champions``): per trial its best
-        (with ``save_generation_champions``) and, when it improved, the new best-ever."""
+        (with ``save_generation_champions``, and always for the ``final`` generation, the
+        run's configured last one) and, when it improved, the new best-ever."""
         for gen_best, ever in champions:
-            if self.config.save_generation_champions:
+            if self.config.save_generation_champions or final:
                 name = f"trial{gen_best.trial:02d}_gen{gen_best.generation:04d}.json"
                 _write_json(self.champions / name, self._champion(gen_best))
             if ever is not None:

@@ -135,7 +135,9 @@ class OutputSettings:
 
     checkpoint_every: int = setting(10, "checkpoint every N generations (0: only at the end)")
     keep_checkpoints: int = setting(2, "checkpoints kept")
-    save_generation_champions: bool = setting(True, "write every generation's champion file")
+    save_generation_champions: bool = setting(
+        True, "write every generation's champion file (False: the final generation's only)"
+    )
 
     def __post_init__(self) -> None:
         check_int("checkpoint_every", self.checkpoint_every, 0)
