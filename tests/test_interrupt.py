@@ -106,10 +106,10 @@ def test_an_interrupt_while_a_generation_is_written_drops_that_generation(
     generation 2 is the one saved, and resume evaluates generation 3 again."""
     original = RunDirectory.champions_of
 
-    def champions_of(self, champions):
+    def champions_of(self, champions, final=False):
         if champions[0][0].generation == 3:
             raise KeyboardInterrupt
-        original(self, champions)
+        original(self, champions, final)
 
     monkeypatch.setattr(RunDirectory, "champions_of", champions_of)
     out = tmp_path / "run"

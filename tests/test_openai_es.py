@@ -232,7 +232,7 @@ def test_a_hand_written_init_ask_tell_loop_equals_the_run(toy_run):
         assert pickle.dumps((state.rngs, state.stats, state.best_params, state.rows)) == before
         jax.tree_util.tree_map(np.testing.assert_array_equal, (state.es, state.keys), es_before)
         state = told
-    timing = {c for c in TIMING_COLUMNS}
+    timing = set(TIMING_COLUMNS) - {"env_steps_executed"}  # tell's, of the same batch
     expected = [{k: v for k, v in r.items() if k not in timing} for r in history.rows]
     assert state.rows == expected
     np.testing.assert_array_equal(np.asarray(state.es.params), history.params)
