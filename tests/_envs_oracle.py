@@ -37,6 +37,7 @@ TERMS = (
 N_STATES = 200
 N_CONTACT = 40
 N_DIVERGENT = 4
+EPISODE_LANES = N_STATES + N_DIVERGENT  # open-loop float64 episodes, one per reset seed
 EPISODE_STEPS = 100
 EPISODE_NUDGE = 1e-12
 
@@ -218,16 +219,21 @@ def check(name: str, precision: str, **solver: Any) -> dict[str, Any]:
 
     if precision == "float64":
         out["float32_under_x64_refused"] = refused
-        lanes = k + N_DIVERGENT
+        # The episodes of reset seeds 0..EPISODE_LANES-1, run in the compiled batch's lanes
+        # (the rest repeat seed 0 and are not compared).
+        lanes = EPISODE_LANES
         actions = episode_actions(name, nu)
         gym_ep = gym_episodes(name, list(range(lanes)), actions)
-        state = reset_fn(jnp.asarray(gym_ep["qpos0"]), jnp.asarray(gym_ep["qvel0"]))
+        pad = (k + N_DIVERGENT) - lanes
+        qpos0 = np.concatenate([gym_ep["qpos0"], np.repeat(gym_ep["qpos0"][:1], pad, 0)])
+        qvel0 = np.concatenate([gym_ep["qvel0"], np.repeat(gym_ep["qvel0"][:1], pad, 0)])
+        state = reset_fn(jnp.asarray(qpos0), jnp.asarray(qvel0))
         rewards, terms = [], []
         t0 = time.perf_counter()
         for a in actions:
-            state = step_fn(state, jnp.broadcast_to(jnp.asarray(a), (lanes, nu)))
-            rewards.append(np.asarray(state.reward))
-            terms.append(np.asarray(state.done) > 0.5)
+            state = step_fn(state, jnp.broadcast_to(jnp.asarray(a), (lanes + pad, nu)))
+            rewards.append(np.asarray(state.reward)[:lanes])
+            terms.append(np.asarray(state.done)[:lanes] > 0.5)
         out["episode_run_s"] = time.perf_counter() - t0
         reward, term = np.stack(rewards, 1), np.stack(terms, 1)
         ret, first = _episode_summary(reward, term)
@@ -258,6 +264,9 @@ def check(name: str, precision: str, **solver: Any) -> dict[str, Any]:
         out["episode_gym_terminated"] = int((gfirst >= 0).sum())
         out["episode_stable_lanes"] = int(stable.sum())
         out["episode_err_stable_max"] = float(err[stable].max()) if stable.any() else None
+        out["episode_err_stable_argmax"] = (
+            int(np.flatnonzero(stable)[err[stable].argmax()]) if stable.any() else None
+        )
         out["episode_spread_max_finite"] = float(self_err[np.isfinite(self_err)].max())
         out["episode_err_over_self"] = float(np.max(err / np.maximum(self_err, 1e-10)))
         out["episode_err_max"] = float(err.max())
