@@ -234,7 +234,8 @@ def test_a_hand_written_init_ask_tell_loop_equals_run(grow_config, two_trial_run
         assert pickle.dumps(state) == before  # neither ask nor tell changed the state
         assert told.generation == state.generation + 1 and told.trials[0].rng is not None
         state = told
-    drop = {"capacity", *TIMING_COLUMNS}
+    # The loop's own columns; the executed env steps come with the evaluation, as in the run.
+    drop = {"capacity", *TIMING_COLUMNS} - {"env_steps_executed"}
     expected = [{k: v for k, v in r.items() if k not in drop} for r in history.rows]
     assert state.history.rows == expected  # bitwise: the toy task is deterministic
 
@@ -249,7 +250,7 @@ def test_run_directory_layout_and_champions(grow_config, two_trial_run):
     )
     assert "jax" in cfg["versions"]
     header = (out / "history.csv").read_text().splitlines()[0].split(",")
-    assert header[:18] == [
+    assert header[:19] == [
         "generation",
         "trial",
         "seed",
@@ -264,6 +265,7 @@ def test_run_directory_layout_and_champions(grow_config, two_trial_run):
         "mean_links",
         "mean_operons",
         "env_steps",
+        "env_steps_executed",
         "time_eval",
         "time_host",
         "time_compile",
