@@ -61,7 +61,7 @@ def together(tmp_path_factory):
     def spy(runs, evaluator):
         calls.append(tuple(r.config.algorithm for r in runs))
         told, result, rows = real(runs, evaluator)
-        executed.append(result.executed_steps)  # the device call's, all runs together
+        executed.append(result.executed_steps)  # the evaluator call's, all runs together
         return told, result, rows
 
     driver.step = spy
@@ -108,7 +108,7 @@ def test_executed_env_steps_of_a_joint_mjx_batch_add_up_to_the_calls(together):
     tmp, histories, _, executed = together
     # The lockstep batch steps every episode (and padding row) until its loop ends: each
     # trial's executed steps are at least its taken ones, and the rows of all runs of one
-    # device call (generation g: one call) add up to exactly that call's executed steps.
+    # evaluator call (generation g: one call) add up to exactly that call's executed steps.
     rows = [r for h in histories for r in h.rows]
     assert all(r["env_steps_executed"] >= r["env_steps"] for r in rows)
     assert sum(r["env_steps_executed"] for r in rows) > sum(r["env_steps"] for r in rows)

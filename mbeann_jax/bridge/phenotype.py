@@ -397,12 +397,6 @@ def forward(net: Population, state: jax.Array, x: jax.Array) -> tuple[jax.Array,
       >>> net = transform([Genome.initial(3, 2, np.random.default_rng(0))]).take(0)
       >>> state, y = forward(net, init_state(net.capacity), jnp.ones(3))
     """
-    with jax.default_matmul_precision("highest"):  # full float32 on every device (no TF32)
-        return _forward(net, state, x)
-
-
-def _forward(net: Population, state: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """The update of :func:`forward`, traced at full float32 matrix-product precision."""
     n_in, n_io = net.n_inputs, net.n_inputs + net.n_outputs
     weights = jnp.asarray(net.weights, jnp.float32)
     bias = jnp.asarray(net.bias, jnp.float32)

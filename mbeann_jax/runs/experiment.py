@@ -304,14 +304,12 @@ def experiment(
     es_trials = trials if es_trials is None else int(es_trials)
     es_seed = seed if es_seed is None else int(es_seed)
     mbeann_names = [a for a in names if a != ES_NAME]
-    configs: dict[str, Any] = {
-        a: presets.for_task(task, a, **overrides).resolved() for a in mbeann_names
-    }
+    configs: dict[str, Any] = {a: presets.for_task(task, a, **overrides) for a in mbeann_names}
     root = Path(out)
     if ES_NAME in names:
         configs[ES_NAME] = es_config.from_mbeann_config(
             presets.for_task(task, "in-mbeann", **overrides)
-        ).resolved()
+        )
     _check_record(root, task)
     root.mkdir(parents=True, exist_ok=True)
 
