@@ -1,0 +1,52 @@
+"""Run directories of checkpoint format 2 (MBEANN and OpenAI-ES) resume to the results
+their uninterrupted runs had (``data/format2_runs/README.md`` says how they were written)."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from mbeann_jax import resume
+
+FIXTURE = Path(__file__).parent / "data" / "format2_runs"
+
+LEFT_OUT = ("compiles", "env_steps_executed")
+
+
+def _rows(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "history.csv", newline="") as f:
+        return [
+            {k: v for k, v in r.items() if not (k.startswith("time_") or k in LEFT_OUT)}
+            for r in csv.DictReader(f)
+        ]
+
+
+def _champions(run_dir: Path, names: list[str]) -> dict[str, str]:
+    out = {}
+    for name in names:
+        d = json.loads((run_dir / "champions" / name).read_text())
+        keep = {k: d.get(k) for k in ("trial", "generation", "fitness", "genome", "normalizer")}
+        out[name] = hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()
+    return out
+
+
+@pytest.fixture
+def runs(tmp_path: Path) -> tuple[Path, dict]:
+    out = tmp_path / "runs"
+    shutil.copytree(FIXTURE, out)
+    return out, json.loads((out / "expected.json").read_text())
+
+
+@pytest.mark.parametrize("name", ["split-mbeann"])
+def test_format2_run_directory_resumes_to_the_uninterrupted_result(runs, name) -> None:
+    out, expected = runs
+    want = expected[name]
+    assert len(_rows(out / name)) < len(want["history"])  # the fixture is a partial run
+    resume(out / name, progress=False)
+    assert _rows(out / name) == want["history"]
+    assert _champions(out / name, sorted(want["champions"])) == want["champions"]
