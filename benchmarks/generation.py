@@ -65,7 +65,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbeann_jax import presets
-from mbeann_jax.algorithms.mbeann import MBEANN, last_rows
+from mbeann_jax.algorithms.mbeann import MBEANN
 from mbeann_jax.evaluation.interface import get_evaluator
 from mbeann_jax.runs.evolution import run_generations_together
 from mbeann_jax.settings.config import PAPER_TASKS
@@ -185,9 +185,9 @@ def bench_case(
     gens = []
     for _ in range(max(generations, 2)):
         t0 = time.perf_counter()
-        states, result = run_generations_together(states, ev)
+        states, result, rows = run_generations_together(states, ev)
         wall = time.perf_counter() - t0
-        r = last_rows(states[0])[0]
+        r = rows[0][0]
         gens.append(
             {
                 "wall": wall,

@@ -249,14 +249,12 @@ def _paper_mean_length(lengths: np.ndarray, limit: int) -> float:
 def _timed_generation(state: Any, genomes: list[Any], evaluator: Any) -> tuple[dict[str, Any], Any]:
     """One ``run_generation`` from the benchmark genomes: its timings and episode lengths,
     and the state after it."""
-    from mbeann_jax.algorithms.mbeann import last_rows
     from mbeann_jax.runs.evolution import run_generation
 
     state = _with_population(state, genomes)
     t0 = time.perf_counter()
-    told, res = run_generation(state, evaluator)
+    told, res, rows = run_generation(state, evaluator)
     wall = time.perf_counter() - t0
-    rows = last_rows(told)
     lengths = res.lengths
     return {
         "generation_seconds": wall,

@@ -69,7 +69,7 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "Config": ("mbeann_jax.settings.config", "Config"),
-    "History": ("mbeann_jax.runs.evolution", "History"),
+    "History": ("mbeann_jax.runs.history", "History"),
     "MBEANN": ("mbeann_jax.algorithms.mbeann", "MBEANN"),
     "OpenAIES": ("mbeann_jax.algorithms.openai_es", "OpenAIES"),
     "resume": ("mbeann_jax.runs.evolution", "resume"),

@@ -390,21 +390,22 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from mbeann_jax.analysis import replay
     from mbeann_jax.problems import task_kind
-    from mbeann_jax.runs.evolution import read_run_config
+    from mbeann_jax.runs.run_dir import read_run
     from mbeann_jax.settings.config import PAPER_TASKS
 
     if args.mjx_batch is not None and args.mjx_batch < 1:
         raise ValueError(f"--mjx-batch must be >= 1, got {args.mjx_batch}")
-    configs = {Path(d): read_run_config(d) for d in args.run_dirs}
-    cli_checks.check_trial(args.trial, {d: trials for d, (_, trials, _) in configs.items()})
-    tasks = sorted({config.task for config, _, _ in configs.values()})
+    specs = {Path(d): read_run(d) for d in args.run_dirs}
+    cli_checks.check_trial(args.trial, {d: spec.trials for d, spec in specs.items()})
+    tasks = sorted({spec.config.task for spec in specs.values()})
     if len(tasks) > 1:
         raise ValueError(f"evaluate pools runs of one task; these run {', '.join(tasks)}")
     champion = replay.load_best_champion(args.run_dirs, args.trial)
     # The champion is replayed under its own run's settings (episode length, env options,
     # batch), which pooled runs of one task may not share; its file is RUN_DIR/champions/*.
     run_dir = Path(champion["path"]).parent.parent
-    config, trials, _ = configs[run_dir]
+    spec = specs[run_dir]
+    config = spec.config
     steps = args.max_steps or config.episode_steps
     print(
         f"champion {champion['path']}: trial {champion['trial']}, generation "
@@ -430,7 +431,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.seed,
             max_steps=steps,
             threads=config.threads,
-            obs_clip=champion.get("obs_clip") or config.obs_clip,
+            obs_clip=champion["obs_clip"],
             **config.env_kwargs(),
         )
         print(
@@ -448,7 +449,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.episodes,
             steps,
             args.seed,
-            batch=args.mjx_batch or trials * config.population,
+            batch=args.mjx_batch or spec.trials * _episodes_per_trial(config),
             capacity=capacity,
         )
         m = float(np.nanmean(r)) if np.any(np.isfinite(r)) else math.nan
@@ -521,6 +522,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _print_returns(simulator: str, returns: Sequence[float]) -> None:
     """One line of per-episode returns (``evaluate``), e.g. ``mjx returns: 1.0 2.5``."""
     print(f"{simulator} returns: " + " ".join(f"{x:.1f}" for x in returns))
+
+
+def _episodes_per_trial(config: Any) -> int:
+    """A run's episodes per trial and generation: MBEANN's population, OpenAI-ES's
+    ``episodes_per_generation``."""
+    per_trial = getattr(config, "episodes_per_generation", None)
+    return int(config.population if per_trial is None else per_trial)
 
 
 def _champion_capacity(run_dir: str | os.PathLike[str], champion: dict) -> int | None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from mbeann_jax.algorithms.mbeann import TIMING_COLUMNS
+from mbeann_jax.runs.history import TIMING_COLUMNS
 
 
 def _runs(root: Path) -> list[Path]:

@@ -422,9 +422,10 @@ def test_ctrl_c_or_sigterm_saves_the_last_generation_and_ends_with_one_line(
     assert done - 1 <= step <= done  # a generation cut short by the signal is dropped
     # ... and the run resumes from it (one generation here: it is configured for 100000).
     from mbeann_jax.runs.evolution import run
-    from mbeann_jax.runs.mbeann_files import read_run_config
+    from mbeann_jax.runs.run_dir import read_run
 
-    config, trials, seed = read_run_config(out)
+    spec = read_run(out)
+    config, trials, seed = spec.config, spec.trials, spec.seed
     history = run(config, trials, seed, out, resume=True, stop_after=1, progress=False)
     assert len(history.rows) == step + 1
     assert read_history(out / "history.csv")["generation"].size == len(history.rows)

@@ -167,11 +167,14 @@ def test_the_openai_es_run_reports_its_generations_and_resumes_after_a_stop(tmp_
     assert len(part.rows) == 2
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["1"]
     assert not (out / "champions" / "trial00_final_center.json").exists()
-    resumed = es_run.run_openai_es(TASK, config, out=out, resume=True, **args)
+    resumed = mbeann_jax.resume(out, progress=False)
     drop = set(TIMING_COLUMNS)
     strip = [{k: v for k, v in r.items() if k not in drop} for r in resumed.rows]
     assert strip == [{k: v for k, v in r.items() if k not in drop} for r in full.rows]
-    np.testing.assert_array_equal(resumed.params, full.params)
+    final = "trial01_final_center.json"
+    assert (out / "champions" / final).read_bytes() == (
+        tmp_path / "full" / "champions" / final
+    ).read_bytes()
 
 
 def test_an_experiment_stopped_by_its_callback_defers_the_rest_and_continues(tmp_path):

@@ -11,7 +11,7 @@ from _runfiles import snapshot
 
 from mbeann_jax import presets
 from mbeann_jax.formats import checkpoint as ckpt
-from mbeann_jax.runs.evolution import read_run_config, resume, run
+from mbeann_jax.runs.evolution import read_run, resume, run
 
 
 def test_pack_unpack_round_trip_of_grown_genomes(genome_grower):
@@ -91,7 +91,7 @@ def test_resume_from_other_configuration_is_an_error(small_run, tmp_path):
     data = json.loads((copy / "config.json").read_text())
     data["config"]["step_size"] = 0.2
     (copy / "config.json").write_text(json.dumps(data))
-    assert read_run_config(copy)[0] == other.resolved()
+    assert read_run(copy).config == other.resolved()
     with pytest.raises(ckpt.CheckpointError, match="another configuration.*step_size"):
         resume(copy, progress=False)
 
@@ -260,11 +260,11 @@ def test_resume_to_more_generations_equals_a_run_started_with_them(tmp_path):
     # The API: the finished 3-generation run to 5 generations, ...
     history = resume(tmp_path / "ext", generations=5, progress=False)
     assert len(history.rows) == 2 * 5
-    assert read_run_config(tmp_path / "ext")[0] == long.replace(generations=5).resolved()
+    assert read_run(tmp_path / "ext").config == long.replace(generations=5).resolved()
     # ... the command line: to 7, which equals the run started with 7 generations.
     assert cli.main(["resume", str(tmp_path / "ext"), "--generations", "7", "--no-progress"]) == 0
     assert _results(tmp_path / "ext") == _results(tmp_path / "long")
-    assert read_run_config(tmp_path / "ext") == read_run_config(tmp_path / "long")
+    assert read_run(tmp_path / "ext") == read_run(tmp_path / "long")
     # Shorter than its newest checkpoint: refused, naming the way to do it.
     with pytest.raises(ValueError, match="resumes from generation 7, past the 4 generations"):
         resume(tmp_path / "ext", generations=4, progress=False)

@@ -223,6 +223,7 @@ def test_a_hand_written_init_ask_tell_loop_equals_run(grow_config, two_trial_run
     cfg = grow_config
     ev = get_evaluator(cfg.eval_spec())
     state = MBEANN.init(cfg, 5, sizes=(ev.observation_size, ev.action_size), trials=2)
+    rows = []
     while not state.done:
         before = pickle.dumps(state)
         batch = MBEANN.ask(state)
@@ -230,14 +231,19 @@ def test_a_hand_written_init_ask_tell_loop_equals_run(grow_config, two_trial_run
         np.testing.assert_array_equal(batch.reset_seeds, again.reset_seeds)
         np.testing.assert_array_equal(batch.record_mask, again.record_mask)
         result = evaluate_batch(ev, batch, cfg.episode_steps)
-        told = MBEANN.tell(state, result)
+        told, metrics = MBEANN.tell(state, result)
         assert pickle.dumps(state) == before  # neither ask nor tell changed the state
         assert told.generation == state.generation + 1 and told.trials[0].rng is not None
+        for row, champion in zip(metrics.rows, metrics.champions, strict=True):
+            assert (champion.trial, champion.generation) == (row["trial"], state.generation)
+            assert champion.fitness == row["best"]  # the generation's best, per trial
+        rows += metrics.rows
         state = told
-    # The loop's own columns; the executed env steps come with the evaluation, as in the run.
-    drop = {"capacity", *TIMING_COLUMNS} - {"env_steps_executed"}
+    # The algorithm's columns: the run adds best_ever, capacity and the timings; the executed
+    # env steps come with the evaluation, as in the run.
+    drop = {"best_ever", "capacity", *TIMING_COLUMNS} - {"env_steps_executed"}
     expected = [{k: v for k, v in r.items() if k not in drop} for r in history.rows]
-    assert state.history.rows == expected  # bitwise: the toy task is deterministic
+    assert rows == expected  # bitwise: the toy task is deterministic
 
 
 def test_run_directory_layout_and_champions(grow_config, two_trial_run):
@@ -292,7 +298,7 @@ def test_generation_statistics_equal_reference_with_one_generation_lag(grow_conf
     state = MBEANN.init(cfg, 11, sizes=(6, 2), trials=2)
     for _ in range(2):  # the second generation uses non-trivial statistics
         before = [copy.deepcopy(ts) for ts in state.trials]
-        state, _ = run_generation(state, ev)
+        state, _, _ = run_generation(state, ev)
         genomes, means, stds, seeds, records = [], [], [], [], []
         for ts in before:
             seeds.append(ts.rng.integers(0, 2**32, size=cfg.population, dtype=np.uint32))

@@ -84,7 +84,12 @@ def _champion_digest(path: Path) -> str:
 
 
 def _check(run_dir: Path, expected: dict) -> None:
-    assert _rows(run_dir / "history.csv") == expected["history"]
+    rows = _rows(run_dir / "history.csv")
+    # The release's columns are as it wrote them; OpenAI-ES rows have gained the common
+    # ``capacity`` column since (empty on the rows restored from its checkpoint).
+    want = expected["history"]
+    assert [{k: r[k] for k in w} for r, w in zip(rows, want, strict=True)] == want
+    assert {k for r in rows for k in r} - {k for w in want for k in w} <= {"capacity"}
     champions = sorted(p for p in (run_dir / "champions").glob("*.json") if "_gen" not in p.name)
     assert {p.name: _champion_digest(p) for p in champions} == expected["champions"]
 

@@ -42,11 +42,17 @@ def runs(tmp_path: Path) -> tuple[Path, dict]:
     return out, json.loads((out / "expected.json").read_text())
 
 
-@pytest.mark.parametrize("name", ["split-mbeann"])
+@pytest.mark.parametrize("name", ["split-mbeann", "openai-es"])
 def test_format2_run_directory_resumes_to_the_uninterrupted_result(runs, name) -> None:
     out, expected = runs
     want = expected[name]
     assert len(_rows(out / name)) < len(want["history"])  # the fixture is a partial run
     resume(out / name, progress=False)
-    assert _rows(out / name) == want["history"]
+    rows = _rows(out / name)
+    # Every column the fixture's code wrote is as it was; OpenAI-ES rows have gained the
+    # common ``capacity`` column (empty on the rows restored from the checkpoint).
+    assert [{k: r[k] for k in w} for r, w in zip(rows, want["history"], strict=True)] == want[
+        "history"
+    ]
+    assert {k for r in rows for k in r} - {k for w in want["history"] for k in w} <= {"capacity"}
     assert _champions(out / name, sorted(want["champions"])) == want["champions"]

@@ -16,16 +16,15 @@ import csv
 import io
 from contextlib import redirect_stderr
 
-import numpy as np
 import pytest
 
 import mbeann_jax
 from mbeann_jax import cli, cli_checks, presets
 from mbeann_jax.evaluation.interface import get_evaluator
 from mbeann_jax.formats import checkpoint as ckpt
-from mbeann_jax.runs import es_files, es_run, evolution
+from mbeann_jax.runs import evolution
 from mbeann_jax.runs.evolution import TIMING_COLUMNS
-from mbeann_jax.runs.mbeann_files import RunDirectory
+from mbeann_jax.runs.run_dir import RunDirectory, RunSpec, run_status
 from mbeann_jax.settings import es_config
 
 TASK = "PointReach-v0"
@@ -104,14 +103,14 @@ def test_an_interrupt_while_a_generation_is_written_drops_that_generation(
 ):
     """Generation 3 is told (its state has moved on) but its files are cut short: the state of
     generation 2 is the one saved, and resume evaluates generation 3 again."""
-    original = RunDirectory.champions_of
+    original = RunDirectory.champion
 
-    def champions_of(self, champions, final=False):
-        if champions[0][0].generation == 3:
+    def champion(self, name, champion):
+        if champion.generation == 3:
             raise KeyboardInterrupt
-        original(self, champions, final)
+        original(self, name, champion)
 
-    monkeypatch.setattr(RunDirectory, "champions_of", champions_of)
+    monkeypatch.setattr(RunDirectory, "champion", champion)
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
         mbeann_jax.run(_config(), trials=2, seed=3, out=out, progress=False)
@@ -187,18 +186,21 @@ def test_an_interrupt_before_any_generation_saves_nothing_and_says_so(tmp_path, 
 def test_an_openai_es_run_interrupted_resumes_to_the_uninterrupted_result(tmp_path):
     config = es_config.preset(TASK, **ES_SMALL)
     args = dict(trials=2, seed=1)
-    full = es_run.run_openai_es(TASK, config, out=tmp_path / "full", **args)
+    full = mbeann_jax.run(config, out=tmp_path / "full", progress=False, **args)
     out = tmp_path / "part"
     with pytest.raises(KeyboardInterrupt) as caught:
-        es_run.run_openai_es(TASK, config, out=out, callback=_interrupt_after(1), **args)
+        mbeann_jax.run(config, out=out, callback=_interrupt_after(1), progress=False, **args)
     assert _steps(out) == [2]
     assert caught.value.__notes__ == [
         f"{out}: checkpoint after generation 1 saved; resume continues it"
     ]
-    resumed = es_run.run_openai_es(TASK, config, out=out, resume=True, **args)
+    resumed = mbeann_jax.resume(out, progress=False)
     strip = [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in resumed.rows]
     assert strip == [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in full.rows]
-    np.testing.assert_array_equal(resumed.params, full.params)
+    assert _csv(out / "history.csv") == _csv(tmp_path / "full" / "history.csv")
+    for name in ("trial00_best.json", "trial01_final_center.json"):
+        part, whole = (d / "champions" / name for d in (out, tmp_path / "full"))
+        assert part.read_bytes() == whole.read_bytes()
 
 
 def test_an_interrupted_experiment_checkpoints_every_run_and_continues(tmp_path):
@@ -257,11 +259,11 @@ def test_an_openai_es_run_and_an_experiment_that_failed_first_are_replaced(tmp_p
     bad = config.replace(pairs=5)
     failing = Failing(get_evaluator(bad.eval_spec()), ValueError("fitness of shape (3,)"))
     with pytest.raises(ValueError, match="fitness of shape"):
-        es_run.run_openai_es(TASK, bad, trials=2, seed=1, out=out, evaluator=failing)
-    assert es_files.run_status(out, config, 2, 1) == "new"  # the other settings are not checked
-    es_run.run_openai_es(TASK, config, trials=2, seed=1, out=out, resume=True, stop_after=1)
+        mbeann_jax.run(bad, trials=2, seed=1, out=out, evaluator=failing, progress=False)
+    assert run_status(out, RunSpec(config, 2, 1)) == "new"  # the other settings are not checked
+    mbeann_jax.run(config, trials=2, seed=1, out=out, resume=True, stop_after=1, progress=False)
     with pytest.raises(ValueError, match="pairs"):
-        es_files.run_status(out, bad, 2, 1)
+        run_status(out, RunSpec(bad, 2, 1))
 
     exp = tmp_path / "exp"
     real = evolution.get_evaluator

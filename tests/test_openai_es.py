@@ -4,7 +4,6 @@ checkpoints and resume."""
 from __future__ import annotations
 
 import json
-import logging
 import shutil
 
 import jax
@@ -13,14 +12,16 @@ import numpy as np
 import optax
 import pytest
 
+from mbeann_jax import presets
 from mbeann_jax.algorithms import es_strategy as strategy
 from mbeann_jax.algorithms import fixed_topology as ft
 from mbeann_jax.bridge.phenotype import transform
 from mbeann_jax.formats import checkpoint as ckpt
-from mbeann_jax.formats.history_io import load_champion, load_run
+from mbeann_jax.formats.history_io import HISTORY_COLUMNS, load_champion, load_run
 from mbeann_jax.genomes.genome import Genome
-from mbeann_jax.runs import es_run
-from mbeann_jax.runs.evolution import TIMING_COLUMNS
+from mbeann_jax.runs.es_run import run_openai_es
+from mbeann_jax.runs.evolution import TIMING_COLUMNS, resume, run
+from mbeann_jax.runs.run_dir import RUN_FORMAT, RunSpec, env_steps_of_run, run_status
 from mbeann_jax.settings import es_config
 
 TASK = "PointReach-v0"
@@ -191,6 +192,34 @@ def test_init_params_layout():
 # ---------------------------------------------------------------------- a run on the toy task
 
 
+def matrix(history, name):
+    """One history column as a (K, G) array, trial-major (NaN where a trial has no row)."""
+    k = 1 + max(int(r["trial"]) for r in history.rows)
+    g = 1 + max(int(r["generation"]) for r in history.rows)
+    out = np.full((k, g), np.nan)
+    for r in history.rows:
+        out[int(r["trial"]), int(r["generation"])] = r[name]
+    return out
+
+
+class Last:
+    """A callback keeping the state and the generations it was called for."""
+
+    def __init__(self):
+        self.state, self.generations = None, []
+
+    def __call__(self, g):
+        self.state = g.state
+        self.generations.append(g.generation)
+
+
+def es(config, trials=2, seed=5, out=None, **options):
+    """``run`` of an OpenAI-ES config: the history and the last state it reached."""
+    last = Last()
+    history = run(config, trials, seed, out, progress=False, callback=last, **options)
+    return history, last
+
+
 @pytest.fixture(scope="module")
 def toy_run(tmp_path_factory):
     """Two trials of 20 generations on PointReach-v0 (16 pairs), written to a run dir."""
@@ -199,19 +228,19 @@ def toy_run(tmp_path_factory):
         TASK, generations=20, learning_rate=0.05, sigma=0.05, calc_obstat_prob=0.1
     )
     out = tmp_path_factory.mktemp("es") / "openai-es"
-    history = es_run.run_openai_es(TASK, config, trials=2, seed=5, out=out)
-    return config, out, history
+    history, last = es(config, out=out)
+    return config, out, history, last.state
 
 
 def test_run_improves_fitness_on_the_toy_task(toy_run):
-    config, _, history = toy_run
+    config, _, history, _ = toy_run
     assert config.pairs == 16 and config.episodes_per_generation == 33
-    mean = history.column("mean")
+    mean = matrix(history, "mean")
     assert mean.shape == (2, 20)
     first, last = mean[:, :3].mean(), mean[:, -3:].mean()
     assert last > first + 5.0, (first, last)
     assert np.all(np.isfinite(history.column("center")))
-    assert np.all(history.best_fitness >= history.column("best").max(axis=1))
+    assert np.all(matrix(history, "best_ever")[:, -1] >= matrix(history, "best").max(axis=1))
 
 
 def test_a_hand_written_init_ask_tell_loop_equals_the_run(toy_run):
@@ -220,34 +249,38 @@ def test_a_hand_written_init_ask_tell_loop_equals_the_run(toy_run):
     from mbeann_jax.algorithms.openai_es import OpenAIES
     from mbeann_jax.evaluation.interface import evaluate_batch, get_evaluator
 
-    config, _, history = toy_run
+    config, _, history, final = toy_run
     ev = get_evaluator(config.eval_spec())
     state = OpenAIES.init(config, 5, sizes=(ev.observation_size, ev.action_size), trials=2)
+    rows = []
     while not state.done:
-        before = pickle.dumps((state.rngs, state.stats, state.best_params, state.rows))
+        before = pickle.dumps((state.rngs, state.stats, state.env_steps_total))
         es_before = jax.tree_util.tree_map(np.asarray, (state.es, state.keys))
         result = evaluate_batch(ev, OpenAIES.ask(state), config.episode_steps)
-        told = OpenAIES.tell(state, result)
+        told, metrics = OpenAIES.tell(state, result)
         # Neither ask nor tell changed the state they were given.
-        assert pickle.dumps((state.rngs, state.stats, state.best_params, state.rows)) == before
+        assert pickle.dumps((state.rngs, state.stats, state.env_steps_total)) == before
         jax.tree_util.tree_map(np.testing.assert_array_equal, (state.es, state.keys), es_before)
+        for row, champion in zip(metrics.rows, metrics.champions, strict=True):
+            assert champion.fitness == row["best"] and champion.trial == row["trial"]
+        rows += metrics.rows
         state = told
-    timing = set(TIMING_COLUMNS) - {"env_steps_executed"}  # tell's, of the same batch
-    expected = [{k: v for k, v in r.items() if k not in timing} for r in history.rows]
-    assert state.rows == expected
-    np.testing.assert_array_equal(np.asarray(state.es.params), history.params)
+    drop = {"best_ever", "capacity", *TIMING_COLUMNS} - {"env_steps_executed"}
+    expected = [{k: v for k, v in r.items() if k not in drop} for r in history.rows]
+    assert rows == expected
+    np.testing.assert_array_equal(np.asarray(state.es.params), np.asarray(final.es.params))
 
 
 def test_run_directory_is_readable(toy_run):
-    config, out, history = toy_run
-    run = load_run(out)
-    assert (run.task, run.algorithm) == (TASK, "openai-es")
-    assert run.config["trials"] == 2 and run.config["network"]["n_params"] == 86
-    assert run.config["format"] == es_run.RUN_FORMAT
-    assert es_config.OpenAIESConfig.from_json(run.config["config"]) == config.resolved()
-    h = run.history
-    for col in es_run.HISTORY_COLUMNS:
-        assert col in h
+    config, out, history, final = toy_run
+    run_data = load_run(out)
+    assert (run_data.task, run_data.algorithm) == (TASK, "openai-es")
+    assert run_data.config["trials"] == 2 and run_data.config["network"]["n_params"] == 86
+    assert run_data.config["format"] == RUN_FORMAT
+    assert run_data.config["algorithm"] == "openai-es"
+    assert es_config.OpenAIESConfig.from_json(run_data.config["config"]) == config.resolved()
+    h = run_data.history
+    assert list(h) == [*HISTORY_COLUMNS, "center", "env_steps_total"]
     assert len(h["generation"]) == 40
     np.testing.assert_array_equal(h["best_links"], 76)
     np.testing.assert_array_equal(h["best_hidden"], 8)
@@ -258,75 +291,77 @@ def test_run_directory_is_readable(toy_run):
     np.testing.assert_array_equal(h["n_diverged"], 0)
     np.testing.assert_array_equal(
         h["best_ever"],
-        np.maximum.accumulate(history.column("best"), 1).T.ravel(),  # rows: generation-major
+        np.maximum.accumulate(matrix(history, "best"), 1).T.ravel(),  # generation-major rows
     )
     np.testing.assert_allclose(h["best"], [r["best"] for r in history.rows])
 
     champ = load_champion(out / "champions" / "trial01_best.json")
     assert champ["algorithm"] == "openai-es" and champ["normalizer"] is not None
-    assert champ["fitness"] == pytest.approx(history.best_fitness[1])
-    top = history.topology
-    ref = transform([champ["genome"]])
-    pop = ft.params_to_population(top, history.best_params[1][None])
-    np.testing.assert_allclose(np.asarray(pop.weights), ref.weights, atol=1e-7)
+    assert champ["obs_clip"] == config.obs_clip
+    assert champ["fitness"] == pytest.approx(matrix(history, "best_ever")[1, -1])
     assert (out / "champions" / "trial00_gen0019.json").exists()
-    final = load_champion(out / "champions" / "trial00_final_center.json")
+    final_center = load_champion(out / "champions" / "trial00_final_center.json")
+    assert final_center["fitness"] is None
+    n_links = final.topology.n_links
     np.testing.assert_allclose(
-        final["genome"].link_weight, history.params[0][: top.n_links], atol=1e-7
+        final_center["genome"].link_weight, np.asarray(final.es.params)[0][:n_links], atol=1e-7
     )
-    assert es_run.env_steps_of_run(out, "max") == int(h["env_steps_total"].max())
+    assert env_steps_of_run(out, "max") == int(h["env_steps_total"].max())
 
 
 def test_run_status(toy_run, tmp_path):
-    config, out, _ = toy_run
-    assert es_run.run_status(out, config, trials=2, seed=5) == "complete"
+    config, out, _, _ = toy_run
+    assert run_status(out, RunSpec(config, 2, 5)) == "complete"
     with pytest.raises(ValueError, match="seed"):
-        es_run.run_status(out, config, trials=2, seed=6)
+        run_status(out, RunSpec(config, 2, 6))
     with pytest.raises(ValueError, match="generations"):
-        es_run.run_status(out, config.replace(generations=21), trials=2, seed=5)
-    assert es_run.run_status(tmp_path / "nothing", config, trials=2, seed=5) == "new"
+        run_status(out, RunSpec(config.replace(generations=21), 2, 5))
+    assert run_status(tmp_path / "nothing", RunSpec(config, 2, 5)) == "new"
     cut = tmp_path / "cut"
     shutil.copytree(out, cut)
     lines = (cut / "history.csv").read_text().splitlines()
     (cut / "history.csv").write_text("\n".join(lines[:-1]) + "\n")  # trial 1's last row lost
-    assert es_run.run_status(cut, config, trials=2, seed=5) == "partial"
+    assert run_status(cut, RunSpec(config, 2, 5)) == "partial"
 
 
 def test_budget_stops_each_trial_after_crossing_it(toy_run):
-    config, _, history = toy_run
-    steps = history.column("env_steps_total")
+    config, _, history, _ = toy_run
+    steps = matrix(history, "env_steps_total")
     budget = int(steps[1, 4]) - 1  # trial 1 crosses it in generation 4, trial 0 later or sooner
-    again = es_run.run_openai_es(TASK, config, trials=2, seed=5, env_step_budget=budget)
+    again, _ = es(config, env_step_budget=budget)
     for k in range(2):
         rows = [r for r in again.rows if r["trial"] == k]
         last = int(np.argmax(steps[k] >= budget))  # the generation that crosses the budget
         assert [r["generation"] for r in rows] == list(range(last + 1))
         # Deterministic: the same seed reproduces the unbudgeted run row for row.
         np.testing.assert_array_equal(
-            [r["best"] for r in rows], history.column("best")[k, : last + 1]
+            [r["best"] for r in rows], matrix(history, "best")[k, : last + 1]
         )
     assert [r["generation"] for r in again.rows if r["trial"] == 1][-1] == 4
     # A trial past its budget is no longer updated: its final parameters and normalizer are
     # those after its last recorded generation, while the other trial runs on.
     budget = int(steps[:, 3].max())  # one trial crosses it in generation 3, the other later
-    early = es_run.run_openai_es(TASK, config, trials=2, seed=5, env_step_budget=budget)
+    _, early = es(config, env_step_budget=budget)
     lasts = [int(np.argmax(steps[k] >= budget)) for k in range(2)]
     first = int(np.argmin(lasts))
     assert lasts[first] == 3 < lasts[1 - first]
-    stopped = es_run.run_openai_es(TASK, config.replace(generations=4), trials=2, seed=5)
-    np.testing.assert_array_equal(early.params[first], stopped.params[first])
-    assert early.normalizers[first].count == stopped.normalizers[first].count
-    assert not np.array_equal(early.params[1 - first], stopped.params[1 - first])
+    _, stopped = es(config.replace(generations=4))
+    early_params, stopped_params = (np.asarray(x.state.es.params) for x in (early, stopped))
+    np.testing.assert_array_equal(early_params[first], stopped_params[first])
+    assert early.state.stats[first].count == stopped.state.stats[first].count
+    assert not np.array_equal(early_params[1 - first], stopped_params[1 - first])
+    with pytest.raises(ValueError, match="env_step_budget is an OpenAI-ES"):
+        run(presets.paper(TASK, "mbeann"), env_step_budget=10)
 
 
 def test_trial_k_equals_a_single_trial_run_with_seed_plus_k(toy_run):
-    config, _, history = toy_run
-    single = es_run.run_openai_es(TASK, config.replace(generations=4), trials=1, seed=6)
+    config, _, history, _ = toy_run
+    single, _ = es(config.replace(generations=4), trials=1, seed=6)
     for g, row in enumerate(single.rows):
-        assert row["seed"] == 6 and row["env_steps"] == history.column("env_steps")[1, g]
-        assert row["env_steps_total"] == history.column("env_steps_total")[1, g]
-        assert row["best"] == pytest.approx(history.column("best")[1, g], abs=1e-4)
-        assert row["center"] == pytest.approx(history.column("center")[1, g], abs=1e-4)
+        assert row["seed"] == 6 and row["env_steps"] == matrix(history, "env_steps")[1, g]
+        assert row["env_steps_total"] == matrix(history, "env_steps_total")[1, g]
+        assert row["best"] == pytest.approx(matrix(history, "best")[1, g], abs=1e-4)
+        assert row["center"] == pytest.approx(matrix(history, "center")[1, g], abs=1e-4)
 
 
 # ---------------------------------------------------------------------- checkpoints and resume
@@ -344,41 +379,34 @@ def _json(path):
     return json.loads(path.read_text())
 
 
-def _generations_run(caplog):
-    """The generations a ``verbose=True`` call logged (one INFO line per generation and trial
-    on the ``mbeann_jax.runs`` logger), then forget them."""
-    lines = [
-        r.getMessage()
-        for r in caplog.records
-        if r.name == "mbeann_jax.runs" and r.getMessage().startswith("gen ")
-    ]
-    caplog.clear()
-    return sorted({int(ln.split()[1]) for ln in lines})
+def _evolution(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
-def test_interrupted_then_resumed_equals_uninterrupted(toy_run, tmp_path, capsys, caplog):
-    config, full_dir, full = toy_run
+def test_interrupted_then_resumed_equals_uninterrupted(toy_run, tmp_path, capsys):
+    config, full_dir, full, final = toy_run
     # The uninterrupted run checkpointed with the default interval: after 10 and 20 gens.
     assert sorted(p.name for p in (full_dir / "checkpoints").iterdir()) == ["10", "20"]
     out = tmp_path / "interrupted"
-    args = dict(trials=2, seed=5, out=out, checkpoint_every=4)
-    part = es_run.run_openai_es(TASK, config, stop_after=7, **args)
+    every4 = config.replace(checkpoint_every=4)
+    part, _ = es(every4, out=out, stop_after=7)
     # Crash after generation 6 (checkpoint at 4): rows 0..6 written, no final files.
     assert [r["generation"] for r in part.rows[::2]] == list(range(7))
     assert len(_csv_rows(out / "history.csv")) == 14
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["4"]
     assert not (out / "champions" / "trial00_final_center.json").exists()
-    assert es_run.run_status(out, config, trials=2, seed=5) == "partial"
-    assert es_run.latest_checkpoint(out) == 4
-    caplog.set_level(logging.INFO, logger="mbeann_jax.runs")
-    caplog.clear()
+    assert run_status(out, RunSpec(config, 2, 5)) == "partial"
+    assert ckpt.latest_step(out / "checkpoints") == 4
+    # A new run into it is refused: its checkpoints are never deleted.
+    with pytest.raises(ValueError, match="already holds a run; resume it"):
+        es(every4, out=out)
+    assert ckpt.latest_step(out / "checkpoints") == 4
 
-    resumed = es_run.run_openai_es(TASK, config, resume=True, verbose=True, **args)
-    assert _generations_run(caplog) == list(range(4, 20))  # continued, not restarted
-    assert capsys.readouterr().out == ""  # logged, not printed
-    drop = set(TIMING_COLUMNS)
-    strip = [{k: v for k, v in r.items() if k not in drop} for r in resumed.rows]
-    assert strip == [{k: v for k, v in r.items() if k not in drop} for r in full.rows]
+    last = Last()
+    resumed = resume(out, callback=last, progress=False)
+    assert last.generations == list(range(4, 20))  # continued, not restarted
+    assert capsys.readouterr().out == ""
+    assert _evolution(resumed.rows) == _evolution(full.rows)
     assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
     for name in (
         "trial00_best.json",
@@ -389,126 +417,112 @@ def test_interrupted_then_resumed_equals_uninterrupted(toy_run, tmp_path, capsys
         "trial01_final_center.json",
     ):
         assert _json(out / "champions" / name) == _json(full_dir / "champions" / name), name
-    np.testing.assert_array_equal(resumed.params, full.params)
-    np.testing.assert_array_equal(resumed.best_params, full.best_params)
-    np.testing.assert_array_equal(resumed.normalizers[1].sum, full.normalizers[1].sum)
-    assert es_run.run_status(out, config, trials=2, seed=5) == "complete"
+    np.testing.assert_array_equal(np.asarray(last.state.es.params), np.asarray(final.es.params))
+    np.testing.assert_array_equal(last.state.stats[1].sum, final.stats[1].sum)
+    assert run_status(out, RunSpec(config, 2, 5)) == "complete"
     # A finished run resumes to itself without running a generation; a best-ever file
-    # damaged after the last checkpoint is rewritten from the checkpoint's record.
+    # damaged after the last checkpoint, and missing final files, are written again.
     (out / "champions" / "trial00_best.json").write_text(json.dumps({"stale": True}))
-    again = es_run.run_openai_es(TASK, config, resume=True, verbose=True, **args)
-    assert _generations_run(caplog) == []
-    assert len(again.rows) == 40
-    best = "trial00_best.json"
-    assert _json(out / "champions" / best) == _json(full_dir / "champions" / best)
-    np.testing.assert_array_equal(again.params, full.params)
-    assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
-    # Stopped between the last rows and the final files: partial, and resume writes them.
     for k in range(2):
         (out / "champions" / f"trial{k:02d}_final_center.json").unlink()
-    assert es_run.run_status(out, config, trials=2, seed=5) == "partial"
-    es_run.run_openai_es(TASK, config, resume=True, **args)
-    final = "trial01_final_center.json"
-    assert _json(out / "champions" / final) == _json(full_dir / "champions" / final)
+    last = Last()
+    again = resume(out, callback=last, progress=False)
+    assert last.generations == [] and len(again.rows) == 40
+    for name in ("trial00_best.json", "trial01_final_center.json"):
+        assert _json(out / "champions" / name) == _json(full_dir / "champions" / name), name
+    assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
 
 
 def test_time_limit_stops_with_a_checkpoint_and_resumes_exactly(toy_run, tmp_path, caplog):
-    config, full_dir, full = toy_run
+    config, full_dir, _, final = toy_run
     out = tmp_path / "limited"
     # A limit shorter than any generation: the first runs, then the run checkpoints and stops.
-    part = es_run.run_openai_es(TASK, config, trials=2, seed=5, out=out, time_limit=1e-9)
+    part, _ = es(config, out=out, time_limit=1e-9)
     assert len(part.rows) == 2
     warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
-    assert len(warned) == 1 and warned[0].startswith(
-        "time limit: stopping OpenAI-ES after 1 generation(s)"
-    )
-    assert caplog.records[-1].name == "mbeann_jax.runs"
+    assert len(warned) == 1 and warned[0].startswith("time limit: stopping")
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["1"]
-    assert es_run.run_status(out, config, trials=2, seed=5) == "partial"
-    resumed = es_run.run_openai_es(TASK, config, trials=2, seed=5, out=out, resume=True)
+    assert run_status(out, RunSpec(config, 2, 5)) == "partial"
+    last = Last()
+    resume(out, callback=last, progress=False)
     assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
-    np.testing.assert_array_equal(resumed.params, full.params)
+    np.testing.assert_array_equal(np.asarray(last.state.es.params), np.asarray(final.es.params))
     with pytest.raises(ValueError, match="time_limit must be > 0"):
-        es_run.run_openai_es(TASK, config, time_limit=0)
+        es(config, time_limit=0)
 
 
 def test_budget_run_resumes_its_env_step_counters(toy_run, tmp_path):
-    config, _, full = toy_run
-    steps = full.column("env_steps_total")
+    config, _, full, _ = toy_run
+    steps = matrix(full, "env_steps_total")
     budget = int(steps[1, 4]) - 1  # as in test_budget_stops_each_trial_after_crossing_it
     last = [int(np.argmax(steps[k] >= budget)) for k in range(2)]
     out = tmp_path / "budget"
-    args = dict(trials=2, seed=5, out=out, env_step_budget=budget, checkpoint_every=2)
-    es_run.run_openai_es(TASK, config, stop_after=3, **args)
-    assert es_run.run_status(out, config, 2, 5, env_step_budget=budget) == "partial"
+    every2 = config.replace(checkpoint_every=2)
+    es(every2, out=out, env_step_budget=budget, stop_after=3)
+    assert run_status(out, RunSpec(config, 2, 5, budget)) == "partial"
     assert len(list((out / "checkpoints").iterdir())) == 1  # step 2 (none at stop_after)
     # keep_checkpoints is no part of the run's identity: the resumed call keeps just the newest.
-    resumed = es_run.run_openai_es(TASK, config, resume=True, keep_checkpoints=1, **args)
+    resumed, _ = es(
+        every2.replace(keep_checkpoints=1), out=out, env_step_budget=budget, resume=True
+    )
     assert [p.name for p in (out / "checkpoints").iterdir()] == [str(max(last) + 1)]
     want = [r for r in full.rows if r["generation"] <= last[r["trial"]]]
-    drop = set(TIMING_COLUMNS)
-    assert [{k: v for k, v in r.items() if k not in drop} for r in resumed.rows] == [
-        {k: v for k, v in r.items() if k not in drop} for r in want
-    ]
-    assert es_run.run_status(out, config, 2, 5, env_step_budget=budget) == "complete"
+    assert _evolution(resumed.rows) == _evolution(want)
+    assert run_status(out, RunSpec(config, 2, 5, budget)) == "complete"
 
 
-def test_resume_without_checkpoint_restarts_cleanly(toy_run, tmp_path, caplog):
-    config, full_dir, _ = toy_run
-    short = config.replace(generations=3)
+def test_resume_without_checkpoint_is_refused_as_mbeanns(toy_run, tmp_path):
+    config, full_dir, _, _ = toy_run
+    short = config.replace(generations=3, checkpoint_every=0)
     out = tmp_path / "early"
     # checkpoint_every=0: only after the last generation, so the interrupted run has none.
-    es_run.run_openai_es(TASK, short, trials=2, seed=5, out=out, checkpoint_every=0, stop_after=1)
+    es(short, out=out, stop_after=1)
     assert not (out / "checkpoints").exists()
-    assert es_run.run_status(out, short, trials=2, seed=5) == "partial"
-    caplog.set_level(logging.INFO, logger="mbeann_jax.runs")
-    caplog.clear()
-    es_run.run_openai_es(
-        TASK, short, trials=2, seed=5, out=out, checkpoint_every=0, resume=True, verbose=True
-    )
-    assert _generations_run(caplog) == [0, 1, 2]
+    assert run_status(out, RunSpec(short, 2, 5)) == "partial"
+    before = _csv_rows(out / "history.csv")
+    with pytest.raises(ckpt.CheckpointError, match="no complete checkpoint.*--from-generation 0"):
+        resume(out, progress=False)
+    assert _csv_rows(out / "history.csv") == before  # nothing changed
+    last = Last()
+    resume(out, generation=0, callback=last, progress=False)  # the start again it proposes
+    assert last.generations == [0, 1, 2]
     # The first 3 generations of the 20-generation run (rows are generation-major).
     assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")[:6]
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["3"]
-    assert es_run.run_status(out, short, trials=2, seed=5) == "complete"
+    assert run_status(out, RunSpec(short, 2, 5)) == "complete"
 
 
 def test_resume_of_another_run_names_the_difference(toy_run, tmp_path):
-    config, full_dir, _ = toy_run
+    config, full_dir, _, _ = toy_run
     out = tmp_path / "other"
     shutil.copytree(full_dir, out)
     with pytest.raises(ValueError, match="sigma: 0.05 in the run, 0.06 requested"):
-        es_run.run_openai_es(
-            TASK, config.replace(sigma=0.06), trials=2, seed=5, out=out, resume=True
-        )
+        es(config.replace(sigma=0.06), out=out, resume=True)
     with pytest.raises(ValueError, match="trials: 2 in the run, 3 requested"):
-        es_run.run_openai_es(TASK, config, trials=3, seed=5, out=out, resume=True)
+        es(config, trials=3, out=out, resume=True)
     with pytest.raises(ValueError, match="env_step_budget: None in the run, 500 requested"):
-        es_run.run_openai_es(
-            TASK, config, trials=2, seed=5, out=out, env_step_budget=500, resume=True
-        )
+        es(config, out=out, env_step_budget=500, resume=True)
     # config.json edited to the new settings, but the checkpoint holds the old run.
     data = _json(out / "config.json")
     data["config"]["sigma"] = 0.06
     (out / "config.json").write_text(json.dumps(data))
     other = config.replace(sigma=0.06)
     with pytest.raises(ckpt.CheckpointError, match="another run.*sigma: 0.05 in the run"):
-        es_run.run_openai_es(TASK, other, trials=2, seed=5, out=out, resume=True)
+        es(other, out=out, resume=True)
     with pytest.raises(ValueError, match="resume=True needs"):
-        es_run.run_openai_es(TASK, config, resume=True)
+        es(config, resume=True)
 
 
 def test_resume_from_damaged_checkpoints_is_an_error(toy_run, tmp_path):
-    config, full_dir, _ = toy_run
-    args = dict(trials=2, seed=5, resume=True)
+    config, full_dir, _, _ = toy_run
     # Only a partial step (a save that never finished: orbax's temporary directory).
     out = tmp_path / "partial_step"
     shutil.copytree(full_dir, out)
     shutil.rmtree(out / "checkpoints" / "20")
     (out / "checkpoints" / "10").rename(out / "checkpoints" / "10.orbax-checkpoint-tmp-1")
-    assert es_run.latest_checkpoint(out) is None
+    assert ckpt.latest_step(out / "checkpoints") is None
     with pytest.raises(ckpt.CheckpointError, match="no complete checkpoint"):
-        es_run.run_openai_es(TASK, config, out=out, **args)
+        resume(out, progress=False)
     # A complete step whose array files are garbage.
     out = tmp_path / "garbage"
     shutil.copytree(full_dir, out)
@@ -520,7 +534,7 @@ def test_resume_from_damaged_checkpoints_is_an_error(toy_run, tmp_path):
             damaged += 1
     assert damaged > 0
     with pytest.raises(ckpt.CheckpointError, match="damaged"):
-        es_run.run_openai_es(TASK, config, out=out, **args)
+        resume(out, progress=False)
     # The run directory was left as it was: nothing deleted, nothing restarted.
     assert _csv_rows(out / "history.csv") == _csv_rows(full_dir / "history.csv")
     assert (out / "checkpoints" / "20").is_dir()
@@ -528,11 +542,19 @@ def test_resume_from_damaged_checkpoints_is_an_error(toy_run, tmp_path):
 
 def test_checkpoint_arguments_are_checked():
     with pytest.raises(ValueError, match="checkpoint_every"):
-        es_run.run_openai_es(TASK, es_config.preset(TASK), checkpoint_every=-1)
+        run_openai_es(TASK, es_config.preset(TASK), checkpoint_every=-1)
     with pytest.raises(ValueError, match="stop_after"):
-        es_run.run_openai_es(TASK, es_config.preset(TASK), stop_after=0)
+        run_openai_es(TASK, es_config.preset(TASK), stop_after=-1)
     with pytest.raises(ValueError, match="keep_checkpoints must be an integer >= 1"):
-        es_run.run_openai_es(TASK, es_config.preset(TASK), keep_checkpoints=0)
+        run_openai_es(TASK, es_config.preset(TASK), keep_checkpoints=0)
+
+
+def test_run_openai_es_is_run_of_its_config(toy_run):
+    config, _, history, _ = toy_run
+    short = run_openai_es(TASK, config.replace(generations=2), trials=2, seed=5)
+    drop = {*TIMING_COLUMNS}
+    assert _evolution(short.rows) == _evolution(history.rows[:4])
+    assert all(set(r) >= set(HISTORY_COLUMNS) - drop for r in short.rows)
 
 
 def test_config_and_preset_validation():
@@ -566,38 +588,4 @@ def test_config_and_preset_validation():
     with pytest.raises(ValueError, match="unknown task"):
         es_config.OpenAIESConfig(task="Nope-v0", pairs=2, generations=1)
     with pytest.raises(ValueError, match="task"):
-        es_run.run_openai_es("Hopper-v5", es_config.preset(TASK))
-
-
-def test_verbose_logs_a_summary_per_generation_for_many_trials(caplog, capsys):
-    """Beyond VERBOSE_TRIAL_LINES trials, one line a generation (the trials' summary), logged
-    at INFO on the ``mbeann_jax.runs`` logger."""
-    caplog.set_level(logging.INFO, logger="mbeann_jax.runs")
-
-    def logged():
-        records = [r for r in caplog.records if r.name == "mbeann_jax.runs"]
-        assert all(r.levelno == logging.INFO for r in records)
-        caplog.clear()
-        return [r.getMessage() for r in records]
-
-    def row(k, best, center):
-        return dict(
-            trial=k,
-            best=best,
-            mean=0.0,
-            center=center,
-            best_ever=best + 1.0,
-            env_steps_total=1000 * (k + 1),
-        )
-
-    few = [row(k, 10.0 * k, 1.0) for k in range(es_run.VERBOSE_TRIAL_LINES)]
-    es_run._log_generation(3, few, trials=es_run.VERBOSE_TRIAL_LINES)
-    lines = logged()
-    assert [ln.split()[:4] for ln in lines] == [["gen", "3", "trial", str(k)] for k in range(4)]
-    many = [row(k, 10.0 * k, float("nan")) for k in range(6)]
-    es_run._log_generation(7, many[:5], trials=6)  # a trial past its budget has no row
-    (line,) = logged()
-    assert line.split()[:5] == ["gen", "7", "5", "of", "6"]
-    assert "best      40.00 (trials' mean 20.00) center mean nan best-ever mean 21.00" in line
-    assert line.endswith("env_steps 5000")
-    assert capsys.readouterr() == ("", "")  # nothing printed
+        run_openai_es("Hopper-v5", es_config.preset(TASK))

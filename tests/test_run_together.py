@@ -59,7 +59,7 @@ def together(tmp_path_factory):
     real = driver.step
 
     def spy(runs, evaluator):
-        calls.append(tuple(r.config.algorithm for r in runs))
+        calls.append(tuple(r.spec.config.algorithm for r in runs))
         told, result, rows = real(runs, evaluator)
         executed.append(result.executed_steps)  # the evaluator call's, all runs together
         return told, result, rows
@@ -283,13 +283,21 @@ def test_experiment_es_with_a_given_budget_runs_beside_the_mbeann_runs(tmp_path,
 
 
 def test_a_failing_baseline_beside_the_mbeann_runs_stops_them_with_its_error(tmp_path, monkeypatch):
-    from mbeann_jax.runs import es_run
+    from mbeann_jax.algorithms import openai_es
+    from mbeann_jax.runs import algorithm_run
     from mbeann_jax.runs.experiment import experiment
 
-    def failing(self):
+    def failing(state):
         raise OSError("disk full while writing the baseline's files")
 
-    monkeypatch.setattr(es_run._ESRun, "ask", failing)
+    es = algorithm_run.OpenAIES._replace(ask=failing)
+    real = algorithm_run.algorithm_of
+    monkeypatch.setattr(
+        algorithm_run,
+        "algorithm_of",
+        lambda config: (es, real(config)[1]) if config.algorithm == "openai-es" else real(config),
+    )
+    assert openai_es.OpenAIES.ask is not failing
     settings = dict(population=6, generations=2, episode_steps=20, chunk_steps=10)
     with pytest.raises(OSError, match="disk full"):
         experiment(

@@ -1,42 +1,89 @@
 """What an algorithm is: pure ``init`` / ``ask`` / ``tell`` functions over an explicit state.
 
-Every algorithm of the library (:data:`mbeann_jax.algorithms.mbeann.MBEANN`,
-:data:`mbeann_jax.algorithms.openai_es.OpenAIES`) is one :class:`Algorithm`, so the driver
-(``mbeann_jax.runs.driver``) runs any of them the same way, once per generation::
+Every algorithm (:data:`mbeann_jax.algorithms.mbeann.MBEANN`,
+:data:`mbeann_jax.algorithms.openai_es.OpenAIES`) is one :class:`Algorithm`; the driver
+(``mbeann_jax.runs.driver``) runs any of them, and owns the history, the best-ever records,
+the champion files and the timing columns::
 
-    state = algorithm.init(settings, seed, sizes=(I, O), trials=K)
-    batch = algorithm.ask(state)                    # an evaluation.interface.EvalBatch
-    result = evaluate_batch(evaluator, batch, steps)  # any evaluator
-    state = algorithm.tell(state, result)           # the next state, with its history rows
-
-``ask`` and ``tell`` never change the state they are given; the state is what a checkpoint
-saves, and has ``generation`` (the next one to evaluate) and ``done``.
+    state = algorithm.init(config, seed, sizes=(I, O), trials=K)
+    batch = algorithm.ask(state)                      # an EvalBatch
+    state, metrics = algorithm.tell(state, evaluate_batch(evaluator, batch, steps))
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+
+from mbeann_jax.evaluation.interface import EvalBatch, EvalResult
+from mbeann_jax.formats.champion import Champion
+
+State = Any
+"""An algorithm's state: a frozen value with ``generation`` (the next one) and ``done``."""
+
+
+class Metrics(NamedTuple):
+    """What one ``tell`` reports, one entry per trial that advanced.
+
+    Attributes:
+        rows: the generation's history rows (the evolution's columns: ``generation``,
+            ``trial``, ``seed``, the fitness summary, the sizes, ``env_steps``, ...).
+        champions: each trial's best individual of the generation (its fitness -inf when no
+            episode of the trial had a finite one).
+    """
+
+    rows: list[dict[str, Any]]
+    champions: list[Champion]
+
+
+class InitFn(Protocol):
+    """``init(config, seed, *, sizes, trials) -> state``: the state before generation 0."""
+
+    def __call__(
+        self, config: Any, seed: int, *, sizes: tuple[int, int], trials: int = 1
+    ) -> State: ...
+
+
+class AskFn(Protocol):
+    """``ask(state) -> EvalBatch``: the episodes of the state's generation."""
+
+    def __call__(self, state: State) -> EvalBatch: ...
+
+
+class TellFn(Protocol):
+    """``tell(state, result) -> (state, metrics)``: the next state and the generation's metrics."""
+
+    def __call__(self, state: State, result: EvalResult) -> tuple[State, Metrics]: ...
 
 
 class Algorithm(NamedTuple):
-    """An algorithm as pure functions over its state.
+    """An algorithm as pure functions over its state (``ask`` and ``tell`` never change the
+    state they are given).
 
     Attributes:
-        name: the algorithm's name in run directories (``"mbeann"`` stands for the four
-            variants, whose settings name them).
-        init: ``init(settings, seed, *, sizes, trials=1, ...) -> state``.
-        ask: ``ask(state) -> EvalBatch``, the generation's episodes.
-        tell: ``tell(state, result) -> state``: the evaluation of ``ask(state)`` taken (the
-            generation's history rows appended).
-        last_rows: ``last_rows(state) -> rows``, the rows of the generation last told.
-        with_columns: ``with_columns(state, columns) -> state``, those rows with columns added
-            (what describes the evaluation rather than the evolution: capacity, timings).
+        name: its name in run directories (``"mbeann"`` stands for the four variants, whose
+            configs name them; ``"openai-es"``).
+        init: see :class:`InitFn`.
+        ask: see :class:`AskFn`.
+        tell: see :class:`TellFn`.
+        columns: history columns of its own, after the common ones (``HISTORY_COLUMNS``).
     """
 
     name: str
-    init: Callable[..., Any]
-    ask: Callable[[Any], Any]
-    tell: Callable[[Any, Any], Any]
-    last_rows: Callable[[Any], list[dict[str, Any]]]
-    with_columns: Callable[[Any, dict[str, Any]], Any]
+    init: InitFn
+    ask: AskFn
+    tell: TellFn
+    columns: tuple[str, ...] = ()
+
+
+def check_trials_seed(trials: Any, seed: Any) -> None:
+    """Reject a trial count that is not an integer >= 1 or a seed that is not one >= 0.
+
+    Raises:
+        ValueError: naming the value.
+    """
+    if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
+        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")

@@ -1,39 +1,12 @@
-"""OpenAI-ES (Salimans et al. 2017) on a fixed network: the baseline as init / ask / tell.
+"""OpenAI-ES (Salimans et al. 2017) on a fixed network, as init / ask / tell.
 
-The paper compares MBEANN variants only with each other. This module adds the strategy whose
-input normalization they borrowed (:mod:`mbeann_jax.algorithms.es_strategy`: antithetic
-Gaussian perturbations, centered ranks, L2 weight decay and Adam), on a network of fixed size
-(:mod:`mbeann_jax.algorithms.fixed_topology`), as a fifth curve, at the same number of
-episodes per generation (``2 * pairs`` = MBEANN's population) and, with ``env_step_budget``,
-the same number of environment steps.
-
-:class:`OpenAIES` is the baseline as the driver runs it, with the public shape of
-``mbeann_jax.algorithms.mbeann.MBEANN``::
-
-    state = OpenAIES.init(config, seed, sizes=(I, O), trials=K, env_step_budget=None)
-    batch = OpenAIES.ask(state)    # EvalBatch: the candidates' networks, seeds, normalizer
-    state = OpenAIES.tell(state, result)   # Adam step, normalizer, best-ever, history rows
-
-Trial k is seeded with ``seed + k``: its numpy generator draws the initial parameters, the
-reset seeds and the record mask; ``jax.random.PRNGKey(seed + k)`` the noise; it has its own
-normalizer (``normalizer.RunningStat``, each episode recorded with probability
-``calc_obstat_prob``, generation g normalized with the statistics of generations < g, exactly
-like IN-MBEANN). So trial k of a K-trial run equals a 1-trial run with ``seed + k``. Both
-members of a pair start from the same reset seed with ``common_reset``. With ``eval_center``
-the unperturbed parameters get one episode more per generation (the history's ``center``).
-With an env-step budget a trial stops once its cumulative env steps reach it: it is still
-evaluated (the batch keeps its shape) but no longer updated, and has no more rows.
-
-``ask`` and ``tell`` are pure: ``ask`` draws from copies of the generators and does not keep
-the JAX keys it splits; ``tell`` redraws the same numbers (the noise from the same keys, in
-the same compiled program) and returns a new state. The :class:`ESRunState` is the whole
-thing a checkpoint saves (``mbeann_jax.runs.es_files``). The rows ``tell`` appends to the
-history lack the timing columns, which the driver adds (:func:`with_columns`).
-
-Its settings are ``mbeann_jax.settings.es_config.OpenAIESConfig``; the run directory,
-checkpoints and resume are in :mod:`mbeann_jax.runs.es_run`. This module imports neither an
-evaluator nor the driver: of ``mbeann_jax.evaluation`` only the data types ``EvalBatch`` and
-``EvalResult``.
+The baseline beside the MBEANN variants: the strategy whose input normalization they borrowed
+(:mod:`mbeann_jax.algorithms.es_strategy`: antithetic Gaussian perturbations, centered ranks,
+L2 weight decay and Adam) on a network of fixed size
+(:mod:`mbeann_jax.algorithms.fixed_topology`), at ``2 * pairs`` episodes per generation and,
+with ``env_step_budget``, a per-trial env-step budget. Trial k is seeded with ``seed + k``
+(its numpy generator, ``jax.random.PRNGKey(seed + k)`` and its own normalizer), so trial k of
+a K-trial run equals a 1-trial run with ``seed + k``; streams and settings: ``docs/algorithm.md``.
 """
 
 from __future__ import annotations
@@ -49,10 +22,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbeann_jax.algorithms.algorithm import Algorithm
+from mbeann_jax.algorithms.algorithm import Algorithm, Metrics, check_trials_seed
 from mbeann_jax.algorithms.es_strategy import OpenAIESState, openai_es
-from mbeann_jax.algorithms.fixed_topology import FixedTopology, init_params, params_to_population
+from mbeann_jax.algorithms.fixed_topology import (
+    FixedTopology,
+    init_params,
+    params_to_genome,
+    params_to_population,
+)
 from mbeann_jax.evaluation.interface import EvalBatch, EvalResult
+from mbeann_jax.formats.champion import Champion
 from mbeann_jax.genomes.normalizer import RunningStat, usable_episodes
 from mbeann_jax.genomes.selection import fitness_summary
 from mbeann_jax.settings.es_config import OpenAIESConfig
@@ -144,11 +123,6 @@ class ESRunState:
         generation: the next generation to evaluate.
         env_steps_total: (K,) int64 env steps so far.
         active: (K,) bool, below the budget (still updated).
-        best_fit: (K,) float64 best episode return ever (``-inf`` before a finite one).
-        best_gen: (K,) int64 its generation (-1 before).
-        best_params: (K, D) float32 its parameters.
-        best_stats: the statistics that episode ran with.
-        rows: the history rows so far.
     """
 
     config: OpenAIESConfig
@@ -162,11 +136,6 @@ class ESRunState:
     generation: int
     env_steps_total: np.ndarray
     active: np.ndarray
-    best_fit: np.ndarray
-    best_gen: np.ndarray
-    best_params: np.ndarray
-    best_stats: list[RunningStat | None]
-    rows: list[dict[str, Any]]
 
     @property
     def trials(self) -> int:
@@ -208,10 +177,7 @@ def init(
     Returns:
         The state.
     """
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    check_trials_seed(trials, seed)
     if env_step_budget is not None and int(env_step_budget) < 1:
         raise ValueError(f"env_step_budget must be >= 1, got {env_step_budget!r}")
     seed = int(seed)
@@ -234,11 +200,6 @@ def init(
         generation=0,
         env_steps_total=np.zeros(trials, np.int64),
         active=np.ones(trials, bool),
-        best_fit=np.full(trials, -np.inf),
-        best_gen=np.full(trials, -1, np.int64),
-        best_params=p0.copy(),
-        best_stats=[None if st is None else st.copy() for st in stats],
-        rows=[],
     )
 
 
@@ -319,32 +280,31 @@ def fitness_of(state: ESRunState, result: EvalResult) -> np.ndarray:
     return np.where(result.diverged.reshape(shape) | ~np.isfinite(returns), -np.inf, returns)
 
 
-def tell(state: ESRunState, result: EvalResult) -> ESRunState:
-    """Take the evaluation of :func:`ask`'s batch: the next state.
+def tell(state: ESRunState, result: EvalResult) -> tuple[ESRunState, Metrics]:
+    """Take the evaluation of :func:`ask`'s batch: the next state and the generation's metrics.
 
     The Adam step of every active trial from its ``2 n`` returns (diverged episodes count as
-    ``-inf``), the normalizer update from its recorded, non-diverged episodes, its env steps,
-    its best-ever record and its history row; then the budget check.
+    ``-inf``), the normalizer update from its recorded, non-diverged episodes and its env
+    steps; then the budget check.
 
     Args:
         state: the state that was asked (not changed).
         result: the evaluation of exactly ``ask(state)``.
 
     Returns:
-        The next state; its ``rows`` end with this generation's (one per trial that was
-        active; without the timing columns).
+        ``(state, metrics)``: the next state; a row and a champion (the best perturbed
+        network, as the genome of the fixed network) per trial that was active.
     """
     config, k_trials = state.config, state.trials
     n, m, obs_dim = config.pairs, config.episodes_per_generation, state.topology.n_inputs
     if len(result.returns) != k_trials * m:
         raise ValueError(f"{len(result.returns)} results for {k_trials * m} episodes")
-    fns, generation = state.functions, state.generation
+    fns = state.functions
     keys, noise, cand, _ = fns.ask(state.es, state.keys)
     _, record, rngs = _episode_inputs(state)
     fitness = fitness_of(state, result)
     new_es, _ = fns.tell(state.es, noise, jnp.asarray(fitness[:, : 2 * n], jnp.float32))
     es = _keep_finished(state.active, new_es, state.es)
-    cand_np = np.asarray(cand)
     stats = [None if st is None else st.copy() for st in state.stats]
     if config.normalize:
         use = usable_episodes(
@@ -360,19 +320,41 @@ def tell(state: ESRunState, result: EvalResult) -> ESRunState:
     executed = result.executed_by_episode().reshape(k_trials, m).sum(axis=1)
     env_steps_total = state.env_steps_total + np.where(state.active, env_steps, 0)
     jax.block_until_ready(es)
+    metrics = _metrics(state, fitness, np.asarray(cand), env_steps, executed, env_steps_total)
+    active = state.active.copy()
+    if state.env_step_budget is not None:
+        active &= env_steps_total < state.env_step_budget
+    after = dataclasses.replace(
+        state,
+        es=es,
+        keys=keys,
+        rngs=rngs,
+        stats=stats,
+        generation=state.generation + 1,
+        env_steps_total=env_steps_total,
+        active=active,
+    )
+    return after, metrics
 
-    best_fit, best_gen = state.best_fit.copy(), state.best_gen.copy()
-    best_params, best_stats = state.best_params.copy(), list(state.best_stats)
-    top = state.topology
-    rows = []
+
+def _metrics(
+    state: ESRunState,
+    fitness: np.ndarray,
+    cand: np.ndarray,
+    env_steps: np.ndarray,
+    executed: np.ndarray,
+    env_steps_total: np.ndarray,
+) -> Metrics:
+    """The rows and champions of :func:`tell`, one per trial that was active."""
+    n, top, generation = state.config.pairs, state.topology, state.generation
+    rows, champions = [], []
     for k in np.flatnonzero(state.active):
         f = fitness[k, : 2 * n]
         i_best = int(np.argmax(f))
-        if np.isfinite(f[i_best]) and f[i_best] > best_fit[k]:
-            best_fit[k] = f[i_best]
-            best_params[k] = cand_np[k, i_best]
-            best_gen[k] = generation
-            best_stats[k] = state.stats[k]
+        stat = state.stats[k]
+        genome = params_to_genome(top, cand[k, i_best])
+        norm = None if stat is None else stat.to_json()
+        champions.append(Champion(int(k), generation, float(f[i_best]), genome, norm))
         row = {"generation": generation, "trial": int(k), "seed": state.seed + int(k)}
         row.update(fitness_summary(f))
         row.update(
@@ -385,94 +367,29 @@ def tell(state: ESRunState, result: EvalResult) -> ESRunState:
             env_steps=int(env_steps[k]),
             env_steps_executed=int(executed[k]),
             n_diverged=int(np.sum(~np.isfinite(fitness[k]))),
-            best_ever=float(best_fit[k]) if np.isfinite(best_fit[k]) else math.nan,
-            center=float(fitness[k, 2 * n]) if config.eval_center else math.nan,
+            center=float(fitness[k, 2 * n]) if state.config.eval_center else math.nan,
             env_steps_total=int(env_steps_total[k]),
         )
         rows.append(row)
-    active = state.active.copy()
-    if state.env_step_budget is not None:
-        active &= env_steps_total < state.env_step_budget
-    return dataclasses.replace(
-        state,
-        es=es,
-        keys=keys,
-        rngs=rngs,
-        stats=stats,
-        generation=generation + 1,
-        env_steps_total=env_steps_total,
-        active=active,
-        best_fit=best_fit,
-        best_gen=best_gen,
-        best_params=best_params,
-        best_stats=best_stats,
-        rows=[*state.rows, *rows],
-    )
+    return Metrics(rows, champions)
 
 
-def last_rows(state: ESRunState) -> list[dict[str, Any]]:
-    """The history rows of the last generation told (one per trial that was active)."""
-    g, rows = state.generation - 1, state.rows
-    i = len(rows)
-    while i > 0 and rows[i - 1]["generation"] == g:
-        i -= 1
-    return rows[i:]
+def final_centers(state: ESRunState) -> list[Champion]:
+    """Every trial's final unperturbed parameters with its final statistics, as the champion
+    of its last generation (fitness None: not evaluated)."""
+    params = np.asarray(state.es.params)
+    return [
+        Champion(
+            k,
+            state.generation - 1,
+            None,
+            params_to_genome(state.topology, params[k]),
+            None if state.stats[k] is None else state.stats[k].to_json(),
+        )
+        for k in range(state.trials)
+    ]
 
 
-def with_columns(state: ESRunState, columns: dict[str, Any]) -> ESRunState:
-    """The state with ``columns`` added to the last generation's rows (a new state; the driver
-    adds the timing columns)."""
-    n = len(last_rows(state))
-    rows = state.rows
-    new = [*rows[: len(rows) - n], *({**r, **columns} for r in rows[len(rows) - n :])]
-    return dataclasses.replace(state, rows=new)
-
-
-@dataclasses.dataclass(frozen=True)
-class Champion:
-    """A parameter vector to write as a champion file.
-
-    Attributes:
-        trial: trial index.
-        generation: its generation.
-        fitness: its return (None: not evaluated, as a final centre).
-        params: (D,) its parameters.
-        stat: the statistics it ran with (None without normalization).
-    """
-
-    trial: int
-    generation: int
-    fitness: float | None
-    params: np.ndarray
-    stat: RunningStat | None
-
-
-def champions(
-    before: ESRunState, after: ESRunState, result: EvalResult
-) -> list[tuple[Champion, bool]]:
-    """Per trial that advanced: the generation's best candidate and whether it is a new
-    best-ever.
-
-    Args:
-        before: the state that was asked.
-        after: ``tell(before, result)``.
-        result: the evaluation of ``ask(before)``.
-
-    Returns:
-        ``(champion, improved)`` per row of the generation.
-    """
-    cand = candidates(before)
-    fitness = fitness_of(before, result)[:, : 2 * before.config.pairs]
-    out = []
-    for row in last_rows(after):
-        k = row["trial"]
-        i = int(np.argmax(fitness[k]))
-        improved = int(after.best_gen[k]) == before.generation
-        c = Champion(k, before.generation, float(fitness[k, i]), cand[k, i], before.stats[k])
-        out.append((c, improved))
-    return out
-
-
-OpenAIES = Algorithm("openai-es", init, ask, tell, last_rows, with_columns)
+OpenAIES = Algorithm("openai-es", init, ask, tell, ("center", "env_steps_total"))
 """The OpenAI-ES baseline: :func:`init`, :func:`ask`, :func:`tell` over an
-:class:`ESRunState` (see the module docstring)."""
+:class:`ESRunState`."""

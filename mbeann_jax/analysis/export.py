@@ -52,13 +52,11 @@ from typing import Any
 
 import numpy as np
 
+from mbeann_jax.formats.champion import load_champion
 from mbeann_jax.formats.files import FileError
 
 FORMATS = ("numpy",)
 """The export formats."""
-
-DEFAULT_OBS_CLIP = 5.0
-"""The input clip of a normalized champion whose file and run name none (the replay's)."""
 
 
 def _run_record(champion_path: Path) -> dict[str, Any]:
@@ -137,7 +135,7 @@ def champion_network(champion: dict[str, Any]) -> dict[str, Any]:
     """The network of a loaded champion as the host network runs it.
 
     Args:
-        champion: a champion dict (:func:`~mbeann_jax.formats.history_io.load_champion`).
+        champion: a champion dict (:func:`~mbeann_jax.formats.champion.load_champion`).
 
     Returns:
         ``{"n_inputs", "n_outputs", "n_nodes", "hidden", "outputs"}``; ``hidden`` and
@@ -169,17 +167,6 @@ def champion_network(champion: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _input_clip(champion: dict[str, Any], settings: dict[str, Any]) -> float | None:
-    """The clip of a champion's normalized inputs: the file's ``obs_clip``, else (an OpenAI-ES
-    champion, whose file has none) the run's, else 5; None without a normalizer."""
-    if champion.get("normalizer") is None:
-        return None
-    if champion.get("obs_clip") is not None:
-        return float(champion["obs_clip"])
-    clip = settings.get("obs_clip")
-    return DEFAULT_OBS_CLIP if clip is None else float(clip)
-
-
 def numpy_source(champion_path: str | os.PathLike[str]) -> str:
     """The text of the standalone numpy policy of a champion file (see the module docstring).
 
@@ -199,7 +186,6 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
     """
     import mbeann_jax
     from mbeann_jax.bridge.phenotype import GAIN
-    from mbeann_jax.formats.history_io import load_champion
 
     path = Path(champion_path)
     champion = load_champion(path)
@@ -242,7 +228,7 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
         gain=_float(GAIN),
         mean=_vector(None if norm is None else norm["mean"]),
         std=_vector(None if norm is None else norm["std"]),
-        clip=repr(_input_clip(champion, settings)),
+        clip=repr(champion["obs_clip"]),
         hidden=_node_table(net["hidden"]),
         outputs=_node_table(net["outputs"]),
     )
@@ -271,8 +257,6 @@ def export_numpy(
         FileError: a missing, non-champion or damaged champion file, or an output path that is
             a folder or in a folder that does not exist.
     """
-    from mbeann_jax.formats.history_io import load_champion
-
     source = numpy_source(champion_path)
     if out is None:
         out = default_output(champion_path, load_champion(champion_path))

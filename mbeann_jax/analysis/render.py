@@ -40,6 +40,9 @@ from typing import Any
 
 import numpy as np
 
+from mbeann_jax.formats.champion import load_champion
+from mbeann_jax.genomes.genome import Genome
+
 GL_HELP = (
     "no OpenGL available for MuJoCo rendering (MUJOCO_GL={gl!r}): {err}. On a headless CPU "
     "machine install OSMesa (`apt-get install -y libosmesa6`) and set "
@@ -142,9 +145,6 @@ def check_gl() -> str:
 
 def _champion_parts(champion: Any, task: str | None) -> tuple[Any, dict[str, Any] | None, str]:
     """(genome, normalizer or None, task) of a champion path, dict or Genome."""
-    from mbeann_jax.formats.history_io import load_champion
-    from mbeann_jax.genomes.genome import Genome
-
     if isinstance(champion, (str, os.PathLike)):
         champion = load_champion(Path(champion))
     if isinstance(champion, Genome):
@@ -161,7 +161,7 @@ def _champion_parts(champion: Any, task: str | None) -> tuple[Any, dict[str, Any
         genome = Genome.from_json(dict(genome))
     norm = champion.get("normalizer")
     if norm is not None:
-        clip = champion.get("obs_clip", 5.0)
+        clip = champion["obs_clip"]  # load_champion's: the file's, or its run's
         norm = {
             "mean": np.asarray(norm["mean"], np.float64),
             "std": np.asarray(norm["std"], np.float64),
@@ -188,7 +188,7 @@ def episode_frames(
     """Play one episode of a champion in its Gymnasium task and render frames.
 
     Args:
-        champion: a champion file path, a champion dict (``history_io.load_champion``, its
+        champion: a champion file path, a champion dict (``formats.champion.load_champion``, its
             ``genome`` a ``Genome`` or its JSON) or a bare ``Genome``.
         task: the Gymnasium task id (default: the champion's ``task``).
         steps: maximum number of environment steps (the episode may terminate earlier).

@@ -25,11 +25,9 @@ from typing import Any
 import numpy as np
 
 from mbeann_jax.bridge.phenotype import HostNetwork, network_inputs, outputs_to_actions, transform
+from mbeann_jax.formats.champion import load_champion  # re-exported: the one champion reader
 from mbeann_jax.formats.files import NoChampionError
-from mbeann_jax.formats.history_io import (
-    RunData,
-    load_champion,  # re-exported: one reader of champions
-)
+from mbeann_jax.formats.history_io import RunData
 from mbeann_jax.settings.config import Config
 
 
@@ -107,7 +105,7 @@ def _inputs(obs: np.ndarray, champion: dict[str, Any]) -> np.ndarray:
     obs = np.asarray(obs, np.float64)
     if norm is None:
         return obs
-    clip = champion.get("obs_clip") or 5.0
+    clip = champion["obs_clip"]  # load_champion's: the file's, or its run's
     return network_inputs(obs, np.asarray(norm["mean"]), np.asarray(norm["std"]), clip)
 
 

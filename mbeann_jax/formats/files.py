@@ -4,7 +4,8 @@ Everything a run directory holds is read through these helpers, so that a damage
 or foreign file gives one line naming it (``mbeann-jax: error: runs/x/config.json is not valid
 JSON (line 1 column 7: ...)``) instead of a bare parser message or a traceback:
 
-* :func:`read_json` parses a JSON file and checks its top level;
+* :func:`read_json` parses a JSON file and checks its top level; :func:`write_json` writes one
+  atomically, with finite numbers only (NaN and infinities as ``null``);
 * :func:`read_csv` reads a CSV file and drops a last row cut off mid-write (a kill while
   ``history.csv`` was being appended leaves one), with a :class:`FileWarning` saying so;
 * :func:`run_config` reads ``config.json`` of a run directory into its ``Config``;
@@ -23,6 +24,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import warnings
 from pathlib import Path
@@ -101,6 +103,31 @@ def read_json(path: str | os.PathLike[str], what: str, expect: type | None = dic
             f"{_json_kind(expect())}",
         )
     return data
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, infinities) replaced by None, numpy scalars
+    and arrays as Python numbers and lists: what :func:`write_json` writes."""
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, str):  # numpy scalars and arrays
+        return finite_json(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: str | os.PathLike[str], data: Any) -> None:
+    """Write ``data`` to ``path`` atomically (a temporary file, then a rename): an interrupt
+    leaves the previous file whole. Non-finite numbers are written as ``null``
+    (:func:`finite_json`), so every file is strict JSON."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(finite_json(data), f, indent=1, allow_nan=False)
+    os.replace(tmp, path)
 
 
 def _json_kind(value: Any) -> str:

@@ -24,7 +24,9 @@ from typing import Any
 
 import numpy as np
 
-HISTORY_COLUMNS: tuple[str, ...] = (
+from mbeann_jax.formats.champion import load_champion  # noqa: F401  (the one champion reader)
+
+DOCUMENTED_COLUMNS: tuple[str, ...] = (
     "generation",
     "trial",
     "seed",
@@ -54,6 +56,17 @@ split evenly over the call's episodes, so that the rows of all runs that shared 
 to the call's executed steps (the rule: ``docs/formats.md``, "history.csv: env steps taken
 and executed"; :meth:`mbeann_jax.evaluation.interface.EvalResult.executed_by_episode`). A
 history written before the column existed has it empty (NaN when read) on those rows."""
+
+HISTORY_COLUMNS: tuple[str, ...] = (
+    *DOCUMENTED_COLUMNS,
+    "n_diverged",
+    "best_ever",
+    "capacity",
+    "compiles",
+)
+"""The columns of every run's ``history.csv``, in order: the documented ones, then
+``n_diverged``, ``best_ever``, ``capacity`` and ``compiles``; an algorithm may add its own
+after them (OpenAI-ES: ``center``, ``env_steps_total``)."""
 
 REQUIRED_COLUMNS: tuple[str, ...] = ("generation", "trial", "best")
 """Columns the figures and statistics cannot do without."""
@@ -411,34 +424,3 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunData:
         algorithm=str(algorithm) if algorithm is not None else path.name,
         history=read_history(hist_path),
     )
-
-
-def load_champion(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Load a champion JSON file; its ``"genome"`` entry becomes a ``Genome``.
-
-    Args:
-        path: the champion file (format in ``docs/architecture.md``).
-
-    Returns:
-        The champion dict: ``task``, ``algorithm``, ``trial``, ``generation``, ``fitness``,
-        ``genome`` (a validated ``Genome``) and ``normalizer`` (dict of numpy arrays or None).
-    """
-    from mbeann_jax.formats.files import FileError, read_json
-    from mbeann_jax.genomes.genome import Genome
-
-    data = read_json(path, "a champion file (a JSON object)")
-    if "genome" not in data:
-        raise FileError(path, "is not a champion file (no 'genome' entry)")
-    try:  # a damaged file names itself: never a bare KeyError, TypeError or OverflowError
-        data["genome"] = Genome.from_json(data["genome"])
-        norm = data.get("normalizer")
-        if norm is not None:
-            data["normalizer"] = {
-                "mean": np.asarray(norm["mean"], np.float64),
-                "std": np.asarray(norm["std"], np.float64),
-                "count": float(norm.get("count", 0.0)),
-            }
-    except (ValueError, TypeError, KeyError, OverflowError, AttributeError) as e:
-        what = f"missing entry {e}" if isinstance(e, KeyError) else str(e)
-        raise FileError(path, f"is a damaged champion file: {what}") from None
-    return data

@@ -194,7 +194,7 @@ def gather_rows(out: str | os.PathLike[str]) -> list[dict[str, str]]:
     Raises:
         ValueError: if ``out`` holds no process directories.
     """
-    from mbeann_jax.runs.evolution import read_run_config
+    from mbeann_jax.runs.run_dir import read_run  # imports JAX, which this module does not
 
     dirs = sorted(Path(out).glob("process*"), key=lambda d: int(d.name[len("process") :]))
     if not dirs:
@@ -202,7 +202,7 @@ def gather_rows(out: str | os.PathLike[str]) -> list[dict[str, str]]:
     rows = []
     base_seed = None
     for d in dirs:
-        _, _, local_seed = read_run_config(d)
+        local_seed = read_run(d).seed
         with open(d / "history.csv", newline="") as f:
             for r in csv.DictReader(f):
                 rows.append(r)

@@ -1,48 +1,14 @@
 """The one generation loop: ask -> evaluate -> tell, once per generation, for any number of runs.
 
-A *run* is one algorithm with its trials and its run directory (an MBEANN run of
-``mbeann_jax.runs.evolution``, an OpenAI-ES run of ``mbeann_jax.runs.es_run``): a thin adapter
-that calls its algorithm's ``ask`` and ``tell`` (``mbeann_jax.algorithms``) and writes its
-files. :func:`advance` takes any number of them and, each generation,
-
-1. asks every unfinished run for its batch (:class:`~mbeann_jax.evaluation.interface.EvalBatch`: the
-   compiled networks, reset seeds, normalizer, input clip and record mask of its episodes);
-2. concatenates the batches of the runs whose evaluation specs share a ``batch_key`` into one
-   batch (networks zero-padded to the largest capacity: the network is padding-invariant) and
-   evaluates it with one evaluator call;
-3. splits the result and tells every run its episodes' results (selection, breeding,
-   normalizer, history rows), then has it record them (history, champions, checkpoints on
-   its schedule).
-
-The loop alone owns the clock: the progress bar, ``stop_after`` (an interruption, for tests)
-and ``time_limit`` (it stops before a generation that would end past it, judged by the
-previous generation's duration, after a checkpoint of every run; the first generation always
-runs). No threads: runs of different algorithms share a device batch by being asked together.
-
-After every generation the loop calls the ``callback`` once per run that advanced, with a
-:class:`Generation` (the run's name, algorithm, generation, history rows, state and
-champions): the public hook of ``mbeann_jax.run``, ``run_together``, ``resume``,
-``experiment`` and ``run_openai_es`` for logging, TensorBoard
-(:class:`mbeann_jax.runs.logging_hooks.TensorBoardCallback`) and early stopping. A callback
-that returns True or raises :class:`StopRun` stops the loop after that generation with a
-checkpoint of every run, so the run resumes to the result it has uninterrupted.
-
-An interrupt (``KeyboardInterrupt``: Ctrl-C, or a SIGTERM that the command line turns into
-one) stops the loop wherever it lands: every run goes back to the state of its last complete
-generation (the last one whose history rows, champions and scheduled checkpoint were all
-written; a generation cut short is dropped and evaluated again on resume) and is checkpointed,
-then the interrupt goes on, with a note per run saying what was saved. ``resume`` then
-continues each run to the result of an uninterrupted one. A run that completed no generation
-saves nothing (its directory is a new run's to replace). An interrupt during a save leaves the
-previous checkpoint intact (a save is atomic, ``mbeann_jax.formats.checkpoint``).
-
-The loop logs on the ``mbeann_jax.runs`` logger (:data:`LOGGER`): a DEBUG line per run and
-generation, a WARNING for a generation in which a trial had no finite fitness (every episode
-NaN or infinite), a WARNING when a time limit stops it, an INFO line when a callback does.
-
-A run's results do not depend on the other runs of its batch wherever the evaluator's results
-do not (bitwise on the native backend and the toy task; to float32 rounding with MJX on the
-MuJoCo tasks, :mod:`mbeann_jax.evaluation.mjx`), since each run draws only from its own generators.
+:func:`advance` takes runs of any algorithms (:class:`Run`; the library's is
+``mbeann_jax.runs.algorithm_run.AlgorithmRun``) and, each generation, asks every unfinished
+run for its batch, evaluates the batches of the runs that share an evaluation spec's
+``batch_key`` with one evaluator call (networks zero-padded to the largest capacity), tells
+every run its episodes' results and has it record them. It owns the clock (progress bar,
+``stop_after``, ``time_limit``), the callbacks (:class:`Generation`, :class:`StopRun`) and the
+interrupt: after Ctrl-C every run is checkpointed at its last complete generation, so
+``resume`` continues it to the result of an uninterrupted run. Behaviour in detail:
+``docs/callbacks.md`` and ``docs/architecture.md``.
 """
 
 from __future__ import annotations
@@ -54,9 +20,10 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Protocol
 
-from mbeann_jax.algorithms.algorithm import Algorithm
+from tqdm.auto import tqdm
+
 from mbeann_jax.evaluation.interface import (
     EvalBatch,
     EvalResult,
@@ -64,6 +31,7 @@ from mbeann_jax.evaluation.interface import (
     Evaluator,
     evaluate_batch,
 )
+from mbeann_jax.formats.champion import Champion
 from mbeann_jax.runs.deadline import Deadline, check_time_limit
 
 LOGGER = logging.getLogger("mbeann_jax.runs")
@@ -74,14 +42,15 @@ class Run(Protocol):
     """What :func:`advance` needs from a run (see the module docstring).
 
     Attributes:
-        spec: the evaluation spec of its episodes (runs with one ``batch_key`` share a batch).
+        evaluation: the evaluation spec of its episodes (runs of one ``batch_key`` share a
+            batch).
         evaluator: the evaluator of its batch.
         generation: the next generation to evaluate.
         generations: the generation count for the progress bar (None: not known).
         done: whether the run has finished.
     """
 
-    spec: EvalSpec
+    evaluation: EvalSpec
     evaluator: Evaluator
     generation: int
     generations: int | None
@@ -118,37 +87,6 @@ class Run(Protocol):
         ...
 
 
-class Told(NamedTuple):
-    """What :meth:`AlgorithmRun.tell` hands to ``record``: the state that was asked (the
-    champions are among its genomes or candidates), the run's results and the capacity of
-    its own networks (the shared batch may be padded to a larger one)."""
-
-    asked: Any
-    result: EvalResult
-    capacity: int
-
-
-class Champion(NamedTuple):
-    """One trial's best individual of a generation, as :meth:`Generation.champions` gives it
-    (the content of its champion file, ``docs/formats.md``).
-
-    Attributes:
-        trial: the trial index.
-        generation: the generation it was evaluated in.
-        fitness: its episode return.
-        genome: its :class:`~mbeann_jax.genomes.genome.Genome` (an OpenAI-ES candidate as the
-            genome of the fixed network).
-        normalizer: the observation statistics it ran with (``{"mean", "std", "count"}``), or
-            None without normalization.
-    """
-
-    trial: int
-    generation: int
-    fitness: float
-    genome: Any
-    normalizer: dict[str, Any] | None
-
-
 @dataclasses.dataclass(frozen=True)
 class Generation:
     """What a callback receives after every generation, once per run that advanced.
@@ -166,7 +104,7 @@ class Generation:
         rows: its history rows, one per trial that advanced (the rows that ``history.csv``
             gets: ``trial``, ``best``, ``mean``, ``best_ever``, ``env_steps``, ...).
         state: the algorithm's state after the generation (an ``MBEANNState`` or
-            ``ESRunState``; exactly what a checkpoint of it would save).
+            ``ESRunState``).
         out: the run directory, or None.
         done: whether this was the run's last generation.
         index: the run's position among the runs of the loop (``run_together``'s order).
@@ -221,86 +159,20 @@ def check_callback(callback: Any) -> None:
         )
 
 
-class AlgorithmRun:
-    """The part of a :class:`Run` that is its algorithm's (``mbeann_jax.algorithms.algorithm``):
-    ``ask`` and ``tell`` of the current ``state``, and the state to go back to after an
-    interrupt (``save_completed``); a subclass adds the files (``write``, ``checkpoint``), the
-    champions of a generation (``champions``) and sets ``algorithm``, ``state``, ``spec``,
-    ``evaluator``, ``generations``, ``name``, ``algorithm_name`` and ``out``."""
+def check_limits(stop_after: Any, time_limit: Any, callback: Any) -> None:
+    """Reject a ``stop_after`` that is not None or an integer >= 0, and a bad ``time_limit``
+    or ``callback`` (:func:`~mbeann_jax.runs.deadline.check_time_limit`,
+    :func:`check_callback`).
 
-    algorithm: Algorithm
-    state: Any
-    name: str
-    algorithm_name: str
-    out: Path | None
-    _completed: Any = None
-    """The state of the last complete generation while one is under way (told, not yet
-    recorded); None when ``state`` is it."""
-
-    @property
-    def generation(self) -> int:
-        return self.state.generation
-
-    @property
-    def done(self) -> bool:
-        return self.state.done
-
-    def ask(self) -> EvalBatch:
-        """The algorithm's ``ask`` of the current state."""
-        return self.algorithm.ask(self.state)
-
-    def tell(self, batch: EvalBatch, result: EvalResult, capacity: int) -> Told:
-        """The algorithm's ``tell``: the run moves on to the next state."""
-        asked = self.state
-        self._completed = asked  # until record() has written the generation
-        self.state = self.algorithm.tell(asked, result)
-        return Told(asked, result, capacity)
-
-    def record(self, told: Told, timing: dict[str, float]) -> list[dict[str, Any]]:
-        """Write the generation (``write``: history, champions, a checkpoint on schedule);
-        from then on it is complete. Returns its history rows."""
-        rows = self.write(told, timing)
-        self._completed = None
-        return rows
-
-    def write(self, told: Told, timing: dict[str, float]) -> list[dict[str, Any]]:
-        """The subclass's files of the generation ``told``; its history rows."""
-        raise NotImplementedError
-
-    def checkpoint(self) -> None:
-        """Save the state now (the subclass's checkpoint files)."""
-        raise NotImplementedError
-
-    def save_completed(self) -> int | None:
-        """Go back to the state of the last complete generation (dropping one under way) and
-        checkpoint it; the generation count it holds, or None where nothing was saved (no run
-        directory, or no generation completed)."""
-        if self._completed is not None:
-            self.state, self._completed = self._completed, None
-        if self.out is None or self.state.generation == 0:
-            return None
-        self.checkpoint()
-        return int(self.state.generation)
-
-    def champions(self, told: Told, after: Any) -> list[Champion]:
-        """Per trial that advanced, the best individual of the generation ``told`` (``after``:
-        the state it led to)."""
-        raise NotImplementedError
-
-    def generation_record(self, told: Told, rows: list[dict[str, Any]]) -> Generation:
-        """The :class:`Generation` of the generation just recorded."""
-        after = self.state
-        return Generation(
-            name=self.name,
-            algorithm=self.algorithm_name,
-            task=self.spec.task,
-            generation=int(told.asked.generation),
-            rows=tuple(dict(r) for r in rows),
-            state=after,
-            out=self.out,
-            done=bool(self.done),
-            _champions=lambda: self.champions(told, after),
-        )
+    Raises:
+        ValueError, TypeError: naming the value.
+    """
+    if stop_after is not None and (
+        isinstance(stop_after, bool) or not isinstance(stop_after, int) or stop_after < 0
+    ):
+        raise ValueError(f"stop_after must be an integer >= 0 or None, got {stop_after!r}")
+    check_time_limit(time_limit)
+    check_callback(callback)
 
 
 def step(
@@ -321,7 +193,7 @@ def step(
     the genome -> network transform), ``time_host`` (the tells: selection, breeding,
     bookkeeping) and ``compiles`` (programs the evaluator compiled so far).
     """
-    steps = {r.spec.episode_steps for r in runs}
+    steps = {r.evaluation.episode_steps for r in runs}
     if len(steps) != 1:
         raise ValueError(f"runs evaluated together need one episode_steps, got {sorted(steps)}")
     t0 = time.perf_counter()
@@ -379,17 +251,14 @@ def advance(
         Why the loop ended: ``"done"`` (every run finished), ``"stop_after"``,
         ``"time_limit"`` or ``"callback"``.
     """
-    check_time_limit(time_limit)
-    check_callback(callback)
+    check_limits(stop_after, time_limit, callback)
     if clock is not None and time_limit is not None:
         raise ValueError("give advance a time_limit or a clock, not both")
     if progress is None:
         progress = sys.stderr.isatty()
-    from tqdm.auto import tqdm
-
     groups: dict[str, list[Run]] = {}
     for r in runs:
-        groups.setdefault(r.spec.batch_key(), []).append(r)
+        groups.setdefault(r.evaluation.batch_key(), []).append(r)
     totals = [r.generations for r in runs if r.generations is not None]
     bar = tqdm(
         total=max(totals) if totals else None,

@@ -61,17 +61,30 @@ import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from mbeann_jax.runs.driver import Callback
+from mbeann_jax.algorithms.algorithm import check_trials_seed
+from mbeann_jax.formats import checkpoint as ckpt
+from mbeann_jax.formats.files import holds_no_generation
+from mbeann_jax.formats.history_io import run_difference
+from mbeann_jax.runs.algorithm_run import ES_NAME
+from mbeann_jax.runs.deadline import Deadline
+from mbeann_jax.runs.driver import Callback, advance, check_callback
+from mbeann_jax.runs.evolution import ResumePoint, RunRequest, open_runs
+from mbeann_jax.runs.run_dir import (
+    STATUS_COMPLETE,
+    STATUS_NEW,
+    STATUS_PARTIAL,
+    RunSpec,
+    env_steps_of_run,
+    saved_identity,
+)
+from mbeann_jax.runs.run_dir import run_status as run_dir_status
+from mbeann_jax.settings import es_config, presets
 
-STATUS_NEW = "new"
-STATUS_PARTIAL = "partial"
-STATUS_COMPLETE = "complete"
-ES_NAME = "openai-es"
+__all__ = ["STATUS_COMPLETE", "STATUS_NEW", "STATUS_PARTIAL", "experiment", "run_status"]
 
 
 @dataclasses.dataclass
@@ -155,45 +168,30 @@ def run_status(run_dir: str | os.PathLike[str], config: Any, trials: int, seed: 
         ValueError: if the directory holds a run of another configuration, trials or seed
             that completed a generation.
     """
-    from mbeann_jax.formats.files import holds_no_generation
-    from mbeann_jax.formats.history_io import (
-        check_same_run,
-        load_config,
-        read_history,
-        run_difference,
-    )
-
     path = Path(run_dir)
-    if holds_no_generation(path):
-        return STATUS_NEW
-    saved = load_config(path)
-    if not saved:
-        return STATUS_NEW
     config = config.resolved()  # the physics a run records
-    wanted = {"config": config.to_json(), "trials": int(trials), "seed": int(seed)}
-    stored = type(config).normalized_json(saved.get("config"), config.to_json())
-    saved = dict(saved, config=stored)
-    longer = dict(saved, config={**stored, "generations": config.generations})
-    if (
-        isinstance(stored, dict)
-        and stored != wanted["config"]
-        and not run_difference(longer, wanted)
-    ):
-        raise ValueError(
-            f"{path} holds this experiment's run with {stored.get('generations')} generations, "
-            f"not {config.generations}: an experiment's generation count cannot change (its "
-            "OpenAI-ES baseline's budget is SPLIT-MBEANN's whole run); extend one run with "
-            f"`mbeann-jax resume {path} --generations {config.generations}`, or run the longer "
-            "experiment into another directory"
+    spec = RunSpec(config, int(trials), int(seed))
+    if not holds_no_generation(path) and (path / "config.json").exists():
+        stored = saved_identity(path, spec)["config"]
+        wanted = spec.identity()
+        longer = (
+            dict(saved_identity(path, spec), config={**stored, "generations": config.generations})
+            if isinstance(stored, dict)
+            else {}
         )
-    check_same_run(path, saved, wanted)
-    hist_path = path / "history.csv"
-    if not hist_path.exists():
-        return STATUS_PARTIAL
-    h = read_history(hist_path)
-    done = set(zip(h["trial"].tolist(), h["generation"].tolist(), strict=True))
-    need = {(k, g) for k in range(trials) for g in range(config.generations)}
-    return STATUS_COMPLETE if need <= done else STATUS_PARTIAL
+        if (
+            isinstance(stored, dict)
+            and stored != wanted["config"]
+            and not run_difference(longer, wanted)
+        ):
+            raise ValueError(
+                f"{path} holds this experiment's run with {stored.get('generations')} "
+                f"generations, not {config.generations}: an experiment's generation count "
+                "cannot change (its OpenAI-ES baseline's budget is SPLIT-MBEANN's whole run); "
+                f"extend one run with `mbeann-jax resume {path} --generations "
+                f"{config.generations}`, or run the longer experiment into another directory"
+            )
+    return run_dir_status(path, spec)
 
 
 def experiment(
@@ -265,19 +263,11 @@ def experiment(
             run (see :func:`run_status`).
         TypeError: a ``callback`` that is not callable.
     """
-    from mbeann_jax import presets
-    from mbeann_jax.runs import es_run
-    from mbeann_jax.runs.deadline import Deadline
-    from mbeann_jax.runs.driver import advance, check_callback
-    from mbeann_jax.runs.evolution import ResumePoint, RunRequest, open_runs
-    from mbeann_jax.settings import es_config
-
     check_callback(callback)
     names = parse_algorithms(algorithms)
     # The ES baseline runs after the MBEANN algorithms so it can take their env-step budget.
     names = [a for a in names if a != ES_NAME] + [a for a in names if a == ES_NAME]
-    if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
-        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    check_trials_seed(trials, seed)
     if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
         raise ValueError(f"stop_after must be an integer >= 1 or None, got {stop_after!r}")
     es_options = (
@@ -318,12 +308,13 @@ def experiment(
             return es_env_steps
         split = root / "split-mbeann"
         if (split / "history.csv").exists():
-            return es_run.env_steps_of_run(split, "mean")
+            return env_steps_of_run(split, "mean")
         return None
 
     def status_of(a: str) -> str:
         if a == ES_NAME:
-            return es_run.run_status(root / a, configs[a], es_trials, es_seed, es_budget())
+            spec = RunSpec(configs[a].resolved(), es_trials, es_seed, es_budget())
+            return run_dir_status(root / a, spec)
         return run_status(root / a, configs[a], trials, seed)
 
     statuses = {a: status_of(a) for a in names}
@@ -367,54 +358,48 @@ def experiment(
     def open_es() -> tuple[Any, str]:
         """The baseline's run, opened or resumed, and its action."""
         resume_es = statuses[ES_NAME] == STATUS_PARTIAL
-        from_checkpoint = resume_es and es_run.latest_checkpoint(root / ES_NAME) is not None
-        baseline = es_run.open_run(
-            task,
+        checkpoints = root / ES_NAME / "checkpoints"
+        from_checkpoint = resume_es and ckpt.latest_step(checkpoints) is not None
+        request = RunRequest(
             configs[ES_NAME],
             es_trials,
             es_seed,
             root / ES_NAME,
+            again if resume_es else False,
             env_step_budget=es_budget(),
-            verbose=bool(progress),
-            resume=resume_es,
-            checkpoint_every=overrides.get("checkpoint_every"),
-            keep_checkpoints=overrides.get("keep_checkpoints"),
         )
+        (baseline,) = open_runs([request])
         return baseline, "resumed" if from_checkpoint else ("rerun" if resume_es else "ran")
 
     es_todo = ES_NAME in names and statuses[ES_NAME] != STATUS_COMPLETE
     baseline, es_action = None, None
-    try:
-        if batch_algorithms:
-            runs: list[Any] = list(open_runs(requests)) if requests else []
-            if es_todo and es_env_steps is not None:  # its budget known: it runs beside them
-                baseline, es_action = open_es()
-                runs.append(baseline)
-            if runs:
-                stopped = advance(runs, desc=f"{len(runs)} runs {task}", **limits) == "callback"
-            for a, r in zip(pending, requests, strict=True):
-                update(a, "resumed" if r.resume else "ran")
+    if batch_algorithms:
+        runs: list[Any] = list(open_runs(requests)) if requests else []
+        if es_todo and es_env_steps is not None:  # its budget known: it runs beside them
+            baseline, es_action = open_es()
+            runs.append(baseline)
+        if runs:
+            stopped = advance(runs, desc=f"{len(runs)} runs {task}", **limits) == "callback"
+        for a, r in zip(pending, requests, strict=True):
+            update(a, "resumed" if r.resume else "ran")
+    else:
+        for a, r in zip(pending, requests, strict=True):
+            if stopped or clock.out_of_time(quiet=True):
+                # the time limit is spent, or a callback stopped the call: the next starts it
+                actions[a] = "deferred"
+                continue
+            why = advance(open_runs([r]), desc=f"{a} {task}", **limits)
+            stopped = why == "callback"
+            update(a, "resumed" if r.resume else "ran")
+    if es_todo and baseline is None:
+        if not all(statuses[a] == STATUS_COMPLETE for a in mbeann_names):
+            # Its env-step budget is SPLIT-MBEANN's whole run: wait until that run is done.
+            actions[ES_NAME] = "waiting"
+        elif stopped or clock.out_of_time(quiet=True):
+            actions[ES_NAME] = "deferred"  # the time limit is spent; the next call starts it
         else:
-            for a, r in zip(pending, requests, strict=True):
-                if stopped or clock.out_of_time(quiet=True):
-                    # the time limit is spent, or a callback stopped the call: the next starts it
-                    actions[a] = "deferred"
-                    continue
-                why = advance(open_runs([r]), desc=f"{a} {task}", **limits)
-                stopped = why == "callback"
-                update(a, "resumed" if r.resume else "ran")
-        if es_todo and baseline is None:
-            if not all(statuses[a] == STATUS_COMPLETE for a in mbeann_names):
-                # Its env-step budget is SPLIT-MBEANN's whole run: wait until that run is done.
-                actions[ES_NAME] = "waiting"
-            elif stopped or clock.out_of_time(quiet=True):
-                actions[ES_NAME] = "deferred"  # the time limit is spent; the next call starts it
-            else:
-                baseline, es_action = open_es()
-                advance([baseline], what="OpenAI-ES ", **limits)
-    finally:
-        if baseline is not None:
-            baseline.finish()
+            baseline, es_action = open_es()
+            advance([baseline], what="OpenAI-ES ", **limits)
     if baseline is not None:
         update(ES_NAME, es_action)
     return ExperimentResult(
