@@ -297,7 +297,7 @@ def test_evaluate_options_out_of_range(toy_run, argv, message, capsys):
     assert message in err
 
 
-def test_evaluate_on_an_openai_es_folder_says_what_is_supported(tmp_path, capsys):
+def test_an_openai_es_record_without_its_settings_names_what_it_lacks(tmp_path, capsys):
     es = tmp_path / "openai-es"
     es.mkdir()
     record = {
@@ -309,11 +309,10 @@ def test_evaluate_on_an_openai_es_folder_says_what_is_supported(tmp_path, capsys
         "seed": 0,
     }
     (es / "config.json").write_text(json.dumps(record))
-    err = _error(["evaluate", str(es)], capsys)
-    assert "is an OpenAI-ES baseline run's" in err
-    assert "`evaluate` and `resume` take MBEANN-family run directories" in err
-    assert "--gymnasium-episodes" in err
-    assert "is an OpenAI-ES" in _error(["resume", str(es)], capsys)
+    for command in ("evaluate", "resume"):
+        err = _error([command, str(es)], capsys)
+        assert f"{es / 'config.json'} holds an invalid run configuration" in err
+        assert "OpenAI-ES lacks the setting(s): pairs, generations" in err
 
 
 @pytest.mark.parametrize("alpha", ["7", "0", "1", "-0.1", "nan"])

@@ -214,3 +214,34 @@ def test_halfcheetah_end_to_end_with_gymnasium_replay(tmp_path, capsys):
     assert all(len(v) == 1 and len(v[0].split(": ")[1].split()) == 2 for v in returns.values())
     assert returns["gymnasium"][0].split(": ")[1] == returns["native mujoco"][0].split(": ")[1]
     assert int(rows[-1]["compiles"]) == 2  # reset + rollout, nothing recompiled
+
+
+def test_resume_evaluate_report_export_take_an_openai_es_run_directory(tmp_path, capsys):
+    from mbeann_jax import run
+    from mbeann_jax.settings import es_config
+
+    config = es_config.preset(
+        "PointReach-v0", pairs=3, generations=3, episode_steps=20, chunk_steps=10
+    )
+    out = tmp_path / "openai-es"
+    run(config.replace(checkpoint_every=2), 2, 4, out, progress=False, stop_after=2)
+    assert len(_rows(out / "history.csv")) == 4
+    assert cli.main(["resume", str(out), "--no-progress"]) == 0
+    assert "trial 1: best fitness" in capsys.readouterr().out
+    assert len(_rows(out / "history.csv")) == 6
+    assert cli.main(["evaluate", str(out), "--episodes", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert f"champion {out / 'champions'}" in printed and "mjx mean return" in printed
+    assert cli.main(["report", str(out), "--out", str(tmp_path / "report")]) == 0
+    assert "PointReach-v0: 1 algorithm(s)" in capsys.readouterr().out
+    policy = tmp_path / "policy.py"
+    champion = out / "champions" / "trial00_best.json"
+    assert cli.main(["export", str(champion), "--out", str(policy)]) == 0
+    assert "\nOBS_CLIP = 5.0\n" in policy.read_text()  # the champion file's obs_clip
+    # An OpenAI-ES run stopped before its first checkpoint is refused as an MBEANN one is.
+    early = tmp_path / "early"
+    run(config.replace(checkpoint_every=0), 2, 4, early, progress=False, stop_after=1)
+    capsys.readouterr()
+    assert cli.main(["resume", str(early), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "no complete checkpoint" in err and "--from-generation 0" in err

@@ -180,12 +180,13 @@ def problems_module(tmp_path, monkeypatch):
 
 def _champion_file(folder: Path, task: str, genome, normalizer=None) -> Path:
     from mbeann_jax import presets
-    from mbeann_jax.runs.mbeann_files import champion_json
+    from mbeann_jax.formats.champion import Champion, write_champion
 
     config = presets.for_task(task, "in-mbeann")
     path = folder / "run" / "champions" / "trial00_best.json"
     path.parent.mkdir(parents=True)
-    path.write_text(json.dumps(champion_json(config, 0, 3, 2.5, genome, normalizer)))
+    champion = Champion(0, 3, 2.5, genome, normalizer)
+    write_champion(path, champion, config.task, config.algorithm, config.obs_clip)
     return path
 
 

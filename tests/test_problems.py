@@ -27,9 +27,8 @@ from conftest import grow_genomes
 from mbeann_jax import envs, presets, run
 from mbeann_jax.bridge.phenotype import HostNetwork, transform
 from mbeann_jax.evaluation.function import FunctionEvaluator
-from mbeann_jax.evaluation.interface import EvalSpec, make_evaluator
+from mbeann_jax.evaluation.interface import EvalSpec, env_options_problem, make_evaluator
 from mbeann_jax.problems import FitnessProblem, entry_point_of, task_kind
-from mbeann_jax.runs.mbeann_files import env_options_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "problems.md"
