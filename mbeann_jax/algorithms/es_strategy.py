@@ -78,7 +78,7 @@ class OpenAIESState(NamedTuple):
       params: (D,) float32 the current parameters theta.
       opt_state: the state of :func:`optimizer`: ``(EmptyState(), adam_state)``, the L2
         step's (it has none) then Adam's. Checkpoints of format 1 hold ``adam_state`` alone,
-        the same leaves (``runs/es_files`` reads either).
+        the same leaves (``runs/es_checkpoint`` reads either).
       generation: () int32 number of ``tell`` calls so far.
     """
 

@@ -131,7 +131,7 @@ def run(
     seed: int = 0,
     out: str | os.PathLike[str] | None = None,
     *,
-    resume: bool = False,
+    resume: bool | ResumePoint = False,
     env_step_budget: int | None = None,
     progress: bool | None = None,
     evaluator: Evaluator | None = None,
@@ -150,7 +150,8 @@ def run(
         out: run directory (config.json, history.csv, champions/, checkpoints/); None keeps
             everything in memory.
         resume: continue from the newest intact checkpoint in ``out`` (its configuration,
-            trials, seed and budget must equal these; see :func:`resume`).
+            trials, seed and budget must equal these; see :func:`resume`), or as a
+            :class:`ResumePoint` says.
         env_step_budget: OpenAI-ES only: each trial runs until its cumulative env steps reach
             this budget (``config.generations`` is then ignored).
         progress: show a progress bar (default: when stderr is a terminal).
@@ -346,12 +347,6 @@ def resume(
     spec = read_run(out)
     if point.generations is not None:
         spec = dataclasses.replace(spec, config=spec.config.replace(generations=generations))
-    request = RunRequest(spec.config, spec.trials, spec.seed, out, point, spec.env_step_budget)
-    return run_together(
-        [request],
-        progress=progress,
-        stop_after=stop_after,
-        time_limit=time_limit,
-        callback=callback,
-        evaluator=evaluator,
-    )[0]
+    limits = dict(stop_after=stop_after, time_limit=time_limit, callback=callback)
+    options = dict(env_step_budget=spec.env_step_budget, evaluator=evaluator, **limits)
+    return run(spec.config, spec.trials, spec.seed, out, resume=point, progress=progress, **options)
