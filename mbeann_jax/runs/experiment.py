@@ -270,12 +270,45 @@ def experiment(
     check_trials_seed(trials, seed)
     if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
         raise ValueError(f"stop_after must be an integer >= 1 or None, got {stop_after!r}")
-    es_options = (
+    _check_es_options(names, es_env_steps, es_trials, es_seed)
+    trials, seed = int(trials), int(seed)
+    es = (
+        trials if es_trials is None else int(es_trials),
+        seed if es_seed is None else int(es_seed),
+        None if es_env_steps is None else int(es_env_steps),
+    )
+    configs: dict[str, Any] = {
+        a: presets.for_task(task, a, **overrides) for a in names if a != ES_NAME
+    }
+    if ES_NAME in names:
+        in_mbeann = presets.for_task(task, "in-mbeann", **overrides)
+        configs[ES_NAME] = es_config.from_mbeann_config(in_mbeann)
+    root = Path(out)
+    _check_record(root, task)
+    root.mkdir(parents=True, exist_ok=True)
+    limits = dict(progress=progress, stop_after=stop_after, callback=callback)
+    job = _Experiment(task, root, configs, trials, seed, es, Deadline(time_limit), limits)
+    job.write_record(names, {k: v for k, v in overrides.items() if v is not None})
+    stopped = job.run_mbeann(batch_algorithms)
+    job.run_baseline(stopped)
+    return ExperimentResult(
+        out=root,
+        task=task,
+        trials=trials,
+        seed=seed,
+        run_dirs={a: root / a for a in names},
+        actions=job.actions,
+        status=job.statuses,
+    )
+
+
+def _check_es_options(names: list[str], es_env_steps: Any, es_trials: Any, es_seed: Any) -> None:
+    """Refuse a bad ``es_env_steps`` / ``es_trials`` / ``es_seed``, or one without the baseline."""
+    for name, value, minimum in (
         ("es_env_steps", es_env_steps, 1),
         ("es_trials", es_trials, 1),
         ("es_seed", es_seed, 0),
-    )
-    for name, value, minimum in es_options:
+    ):
         if value is None:
             continue
         integer = isinstance(value, int | np.integer) and not isinstance(value, bool)
@@ -283,134 +316,139 @@ def experiment(
             raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
         if name != "es_env_steps" and es_env_steps is None:
             raise ValueError(f"{name} needs es_env_steps (the baseline's budget given outright)")
-    if es_env_steps is not None:
-        if ES_NAME not in names:
-            raise ValueError(
-                f"es_env_steps is the {ES_NAME} baseline's budget, but the algorithms "
-                f"({', '.join(names)}) do not include {ES_NAME}"
-            )
-        es_env_steps = int(es_env_steps)
-    trials, seed = int(trials), int(seed)
-    es_trials = trials if es_trials is None else int(es_trials)
-    es_seed = seed if es_seed is None else int(es_seed)
-    mbeann_names = [a for a in names if a != ES_NAME]
-    configs: dict[str, Any] = {a: presets.for_task(task, a, **overrides) for a in mbeann_names}
-    root = Path(out)
-    if ES_NAME in names:
-        configs[ES_NAME] = es_config.from_mbeann_config(
-            presets.for_task(task, "in-mbeann", **overrides)
+    if es_env_steps is not None and ES_NAME not in names:
+        raise ValueError(
+            f"es_env_steps is the {ES_NAME} baseline's budget, but the algorithms "
+            f"({', '.join(names)}) do not include {ES_NAME}"
         )
-    _check_record(root, task)
-    root.mkdir(parents=True, exist_ok=True)
 
-    def es_budget() -> int | None:
-        if es_env_steps is not None:
-            return es_env_steps
-        split = root / "split-mbeann"
-        if (split / "history.csv").exists():
-            return env_steps_of_run(split, "mean")
-        return None
 
-    def status_of(a: str) -> str:
+_AGAIN = ResumePoint(restart_without_checkpoint=True)
+"""How an experiment resumes a partial run: from its newest intact checkpoint, or, stopped
+before its first checkpoint, from generation 0 with a warning (running the command again is
+how it goes on)."""
+
+
+class _Experiment:
+    """One call of :func:`experiment`: its runs' statuses, its record and what it did."""
+
+    def __init__(
+        self,
+        task: str,
+        root: Path,
+        configs: dict[str, Any],
+        trials: int,
+        seed: int,
+        es: tuple[int, int, int | None],
+        clock: Deadline,
+        limits: dict[str, Any],
+    ) -> None:
+        self.task, self.root, self.configs = task, root, configs
+        self.trials, self.seed = trials, seed
+        self.es_trials, self.es_seed, self.es_env_steps = es
+        self.clock, self.limits = clock, dict(limits, clock=clock)
+        self.mbeann = [a for a in configs if a != ES_NAME]
+        self.statuses = {a: self.status_of(a) for a in configs}
+        self.actions = {a: "skipped" for a, s in self.statuses.items() if s == STATUS_COMPLETE}
+        self.record: dict[str, Any] = {}
+
+    def es_budget(self) -> int | None:
+        """The baseline's budget: the one given, else SPLIT-MBEANN's mean (once it ran)."""
+        if self.es_env_steps is not None:
+            return self.es_env_steps
+        split = self.root / "split-mbeann"
+        return env_steps_of_run(split, "mean") if (split / "history.csv").exists() else None
+
+    def status_of(self, a: str) -> str:
         if a == ES_NAME:
-            spec = RunSpec(configs[a].resolved(), es_trials, es_seed, es_budget())
-            return run_dir_status(root / a, spec)
-        return run_status(root / a, configs[a], trials, seed)
+            spec = RunSpec(self.configs[a], self.es_trials, self.es_seed, self.es_budget())
+            return run_dir_status(self.root / a, spec)
+        return run_status(self.root / a, self.configs[a], self.trials, self.seed)
 
-    statuses = {a: status_of(a) for a in names}
+    def write_record(self, names: list[str], overrides: dict[str, Any]) -> None:
+        """Write ``experiment.json``: the request and each algorithm's status."""
+        self.record = {
+            "format": "mbeann_jax.experiment",
+            "task": self.task,
+            "algorithms": names,
+            "trials": self.trials,
+            "seed": self.seed,
+            "overrides": overrides,
+            **({"es_env_steps": self.es_env_steps} if self.es_env_steps is not None else {}),
+            **({"es_trials": self.es_trials} if self.es_trials != self.trials else {}),
+            **({"es_seed": self.es_seed} if self.es_seed != self.seed else {}),
+            "status": dict(self.statuses),
+        }
+        _write_record(self.root, self.record)
 
-    record: dict[str, Any] = {
-        "format": "mbeann_jax.experiment",
-        "task": task,
-        "algorithms": names,
-        "trials": trials,
-        "seed": seed,
-        "overrides": {k: v for k, v in overrides.items() if v is not None},
-        **({"es_env_steps": es_env_steps} if es_env_steps is not None else {}),
-        **({"es_trials": es_trials} if es_trials != trials else {}),
-        **({"es_seed": es_seed} if es_seed != seed else {}),
-        "status": dict(statuses),
-    }
-    _write_record(root, record)
-    actions: dict[str, str] = {}
+    def update(self, a: str, action: str) -> None:
+        """Record what was done to ``a`` and its status now."""
+        self.actions[a] = action
+        self.statuses[a] = self.status_of(a)
+        self.record["status"] = dict(self.statuses)
+        _write_record(self.root, self.record)
 
-    def update(a: str, action: str) -> None:
-        actions[a] = action
-        statuses[a] = status_of(a)
-        record["status"] = dict(statuses)
-        _write_record(root, record)
+    def request(self, a: str) -> RunRequest:
+        """The run of algorithm ``a``, resuming it where it is partial."""
+        resume = _AGAIN if self.statuses[a] == STATUS_PARTIAL else False
+        if a == ES_NAME:
+            args = (self.es_trials, self.es_seed, self.root / a, resume, self.es_budget())
+            return RunRequest(self.configs[a], *args)
+        return RunRequest(self.configs[a], self.trials, self.seed, self.root / a, resume)
 
-    pending = [a for a in mbeann_names if statuses[a] != STATUS_COMPLETE]
-    actions.update({a: "skipped" for a in names if statuses[a] == STATUS_COMPLETE})
-    # A partial run resumes from its newest intact checkpoint; one stopped before its first
-    # checkpoint starts again (with a warning): running the command again is how it goes on.
-    again = ResumePoint(restart_without_checkpoint=True)
-    requests = [
-        RunRequest(
-            configs[a], trials, seed, root / a, again if statuses[a] == STATUS_PARTIAL else False
+    def baseline_action(self) -> str:
+        """What opening the baseline now does: ``"resumed"``, ``"rerun"`` or ``"ran"``."""
+        if self.statuses[ES_NAME] != STATUS_PARTIAL:
+            return "ran"
+        checkpoints = self.root / ES_NAME / "checkpoints"
+        return "resumed" if ckpt.latest_step(checkpoints) is not None else "rerun"
+
+    @property
+    def baseline_todo(self) -> bool:
+        return ES_NAME in self.statuses and self.statuses[ES_NAME] != STATUS_COMPLETE
+
+    def run_mbeann(self, batch: bool) -> bool:
+        """Advance the MBEANN runs (in lockstep with ``batch``, the baseline beside them when
+        its budget is given); whether a callback stopped the call."""
+        pending = [a for a in self.mbeann if self.statuses[a] != STATUS_COMPLETE]
+        requests = {a: self.request(a) for a in pending}
+        if not batch:
+            stopped = False
+            for a, r in requests.items():
+                if stopped or self.clock.out_of_time(quiet=True):
+                    self.actions[a] = "deferred"  # the time or a callback stopped the call
+                    continue
+                why = advance(open_runs([r]), desc=f"{a} {self.task}", **self.limits)
+                stopped = why == "callback"
+                self.update(a, "resumed" if r.resume else "ran")
+            return stopped
+        beside = self.baseline_todo and self.es_env_steps is not None
+        names = [*pending, ES_NAME] if beside else pending
+        if beside:
+            requests[ES_NAME], es_action = self.request(ES_NAME), self.baseline_action()
+        runs = open_runs(list(requests.values())) if requests else []
+        stopped = bool(runs) and (
+            advance(runs, desc=f"{len(runs)} runs {self.task}", **self.limits) == "callback"
         )
-        for a in pending
-    ]
-    clock = Deadline(time_limit)
-    limits = dict(progress=progress, stop_after=stop_after, clock=clock, callback=callback)
-    stopped = False  # a callback asked to stop: this call starts nothing more
+        for a in names:
+            self.update(
+                a, es_action if a == ES_NAME else ("resumed" if requests[a].resume else "ran")
+            )
+        return stopped
 
-    def open_es() -> tuple[Any, str]:
-        """The baseline's run, opened or resumed, and its action."""
-        resume_es = statuses[ES_NAME] == STATUS_PARTIAL
-        checkpoints = root / ES_NAME / "checkpoints"
-        from_checkpoint = resume_es and ckpt.latest_step(checkpoints) is not None
-        request = RunRequest(
-            configs[ES_NAME],
-            es_trials,
-            es_seed,
-            root / ES_NAME,
-            again if resume_es else False,
-            env_step_budget=es_budget(),
-        )
-        (baseline,) = open_runs([request])
-        return baseline, "resumed" if from_checkpoint else ("rerun" if resume_es else "ran")
-
-    es_todo = ES_NAME in names and statuses[ES_NAME] != STATUS_COMPLETE
-    baseline, es_action = None, None
-    if batch_algorithms:
-        runs: list[Any] = list(open_runs(requests)) if requests else []
-        if es_todo and es_env_steps is not None:  # its budget known: it runs beside them
-            baseline, es_action = open_es()
-            runs.append(baseline)
-        if runs:
-            stopped = advance(runs, desc=f"{len(runs)} runs {task}", **limits) == "callback"
-        for a, r in zip(pending, requests, strict=True):
-            update(a, "resumed" if r.resume else "ran")
-    else:
-        for a, r in zip(pending, requests, strict=True):
-            if stopped or clock.out_of_time(quiet=True):
-                # the time limit is spent, or a callback stopped the call: the next starts it
-                actions[a] = "deferred"
-                continue
-            why = advance(open_runs([r]), desc=f"{a} {task}", **limits)
-            stopped = why == "callback"
-            update(a, "resumed" if r.resume else "ran")
-    if es_todo and baseline is None:
-        if not all(statuses[a] == STATUS_COMPLETE for a in mbeann_names):
-            # Its env-step budget is SPLIT-MBEANN's whole run: wait until that run is done.
-            actions[ES_NAME] = "waiting"
-        elif stopped or clock.out_of_time(quiet=True):
-            actions[ES_NAME] = "deferred"  # the time limit is spent; the next call starts it
+    def run_baseline(self, stopped: bool) -> None:
+        """Run the baseline after the MBEANN runs, once they are complete (its budget is
+        SPLIT-MBEANN's whole run), with what the call's time leaves."""
+        if not self.baseline_todo or ES_NAME in self.actions:
+            return
+        if not all(self.statuses[a] == STATUS_COMPLETE for a in self.mbeann):
+            self.actions[ES_NAME] = "waiting"
+        elif stopped or self.clock.out_of_time(quiet=True):
+            self.actions[ES_NAME] = "deferred"  # the time limit is spent; the next call starts it
         else:
-            baseline, es_action = open_es()
-            advance([baseline], what="OpenAI-ES ", **limits)
-    if baseline is not None:
-        update(ES_NAME, es_action)
-    return ExperimentResult(
-        out=root,
-        task=task,
-        trials=trials,
-        seed=seed,
-        run_dirs={a: root / a for a in names},
-        actions=actions,
-        status=statuses,
-    )
+            action = self.baseline_action()
+            advance(open_runs([self.request(ES_NAME)]), what="OpenAI-ES ", **self.limits)
+            self.update(ES_NAME, action)
 
 
 def _check_record(root: Path, task: str) -> None:
