@@ -1,36 +1,10 @@
-"""The ``mbeann-jax`` command line: run, resume and evaluate experiments.
+"""The ``mbeann-jax`` command line: ``run``, ``resume``, ``evaluate``, ``experiment``,
+``report`` and ``export``.
 
-Examples::
-
-    mbeann-jax run --task HalfCheetah-v5 --algorithm split-mbeann --trials 2 \\
-        --population 20 --generations 5 --episode-steps 200 --out runs/quickstart
-    mbeann-jax resume runs/quickstart
-    mbeann-jax resume runs/quickstart --generations 10       # extend the finished run
-    mbeann-jax evaluate runs/quickstart --episodes 10
-    mbeann-jax experiment --task HalfCheetah-v5 --trials 30 --out runs/halfcheetah
-    mbeann-jax report runs/halfcheetah
-    mbeann-jax export runs/quickstart/champions/trial00_best.json --out policy.py
-
-``run`` starts from the preset of the task and algorithm (``presets.for_task``: the paper's
-settings on its tasks, generic ones on a task of your own, ``--task module:attr``); every option
-given overrides one setting. ``evaluate`` replays the best champion in Gymnasium (CPU
-MuJoCo, numpy network), in the native MuJoCo backend (the exact re-check: Gymnasium's physics,
-batched over all cores) and in MJX, and prints the mean returns; given several run directories
-of one task (an experiment's halves, say), it replays the fittest champion of them all.
-``experiment`` runs several algorithms (and the ``openai-es`` baseline) on one task,
-resumably; ``report`` draws the paper's figures and Mann-Whitney U tables of run directories;
-``export`` writes a champion as a standalone Python policy that needs numpy only
-(``analysis/export.py``).
-
-The command line turns on JAX's persistent compilation cache (``$MBEANN_JAX_CACHE_DIR``,
-default ``~/.cache/mbeann_jax/xla``; set it to ``off`` to disable), so that ``resume`` and
-``evaluate`` reuse the programs ``run`` compiled.
-
-The library logs through :mod:`logging` (loggers under ``mbeann_jax``); the command line shows
-the run loop's progress (``mbeann_jax.runs`` at INFO: the OpenAI-ES baseline's generation
-lines) and every library warning on stderr (:func:`command_line_logging`). ``run``, ``resume``
-and ``experiment`` take ``--tensorboard DIR``: TensorBoard scalars of every generation
-(:class:`mbeann_jax.runs.logging_hooks.TensorBoardCallback`).
+Each command is a thin layer over the library (``mbeann_jax.run``, ``resume``,
+``analysis.replay``, ``runs.experiment``, ``analysis.report``, ``analysis.export``); ``resume``,
+``evaluate``, ``report`` and ``export`` take the run directory of any algorithm. Commands and
+options: ``README.md`` and ``mbeann-jax COMMAND --help``.
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
 """The OpenAI-ES strategy (Salimans et al. 2017) over one parameter vector, in pure JAX.
 
-:func:`openai_es` returns ``ESStrategy(init, ask, tell)`` over one parameter vector:
-
-* ``init(params) -> OpenAIESState(params, opt_state, generation)``;
-* ``ask(state, key) -> (noise (n, D), candidates (2n, D))`` with
-  ``candidates[2i] = theta + sigma eps_i`` and ``candidates[2i + 1] = theta - sigma eps_i``;
-* ``tell(state, noise, fitness (2n,)) -> (state, info)``: centered ranks of all ``2n``
-  fitnesses in [-0.5, 0.5] (non-finite fitness ranks lowest), ``g = sum_i (r_i+ - r_i-) eps_i
-  / 2n`` (as in the starter code: no division by sigma, Adam is scale-invariant),
-  Adam step on the loss gradient ``-g + l2_coeff theta``: the optax chain
-  ``add_decayed_weights(l2_coeff)`` then ``adam`` (:func:`optimizer`) on ``-g``.
-
-Everything is jit-able and ``vmap``-able over independent trials.
-
-:mod:`mbeann_jax.algorithms.openai_es` runs it over K trials of the fixed network.
+:func:`openai_es` returns ``ESStrategy(init, ask, tell)``: antithetic Gaussian candidates,
+centered ranks, the gradient estimate and an optax ``add_decayed_weights`` + ``adam`` step
+(:func:`optimizer`); jit-able and ``vmap``-able over trials. The update rule:
+``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations

@@ -1,39 +1,9 @@
 """The fixed-topology network of the OpenAI-ES baseline: a genome that never changes shape.
 
-A :class:`FixedTopology` is an MBEANN genome that never changes shape: ``I`` inputs, ``O``
-outputs and ``H`` hidden nodes in one operon (operon 1), fully connected input -> output
-(operon 0), input -> hidden and hidden -> output (operon 1); no recurrent links. With
-MBEANN's two-phase update this is a one-hidden-layer feed-forward network acting within a
-step: ``y = sigmoid(g (W_io x + W_ho h - b_o))``, ``h = sigmoid(g (W_ih x - b_h))``, ``g = 4.63``.
-It runs through the very same compiled evaluator as MBEANN (``phenotype.Population``), and a
-champion is an ordinary genome JSON file.
-
-Default size ``H = 8``: for HalfCheetah-v5 / Walker2d-v5 (17 inputs, 6 outputs) that is
-``102 + 136 + 48 = 286`` links and 14 biases (300 parameters), for Hopper-v5 (11, 3)
-``33 + 88 + 24 = 145`` links and 11 biases. MBEANN starts from 102 (33) links and grows by a
-handful of hidden nodes and a few dozen links over a run (e.g. 10 hidden nodes / 137 links /
-3 operons), so the fixed network is of the same order, somewhat larger in links, as a fully
-connected layer is what a gradient-style method needs.
-
-Parameter vector layout (``D = L + O + H`` with ``L = I O + I H + H O``), which is also the
-genome's link-id order (link id = position)::
-
-    theta[0 : I*O]              input -> output, link k: src k // O, dst I + k % O
-    theta[I*O : I*O + I*H]      input -> hidden, link k: src k // H, dst I + O + k % H
-    theta[.. : L]               hidden -> output, link k: src I + O + k // O, dst I + k % O
-    theta[L : L + O]            output biases (slots I .. I+O-1)
-    theta[L + O : D]            hidden biases (slots I+O .. I+O+H-1)
-
-:func:`params_to_population` scatters a ``(..., D)`` batch of vectors into a ``Population``
-with one vectorised write (no host loop); :func:`params_to_genome` builds the equivalent
-:class:`~mbeann_jax.genomes.genome.Genome` (the tests check that compiling it gives identical
-arrays). Unlike MBEANN, weights are not clipped to [-1, 1].
-
-Initialization: input -> hidden rows are normc-initialised (each hidden node's weight row is
-Gaussian, rescaled to norm ``hidden_init_scale = 0.5``, about tanh's normc(1.0) once the
-sigmoid's gain is accounted for, as ``sigmoid(g u) = (1 + tanh(g u / 2)) / 2``); output
-weights and output biases ~ N(0, 0.01) as MBEANN's initial genome; hidden biases 0.
-
+:class:`FixedTopology` is an MBEANN genome with ``H`` hidden nodes, fully connected, run by the
+same evaluator; :func:`params_to_population` and :func:`params_to_genome` map a parameter
+vector onto it, :func:`init_params` draws the initial one. Layout and initialization:
+``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations

@@ -1,45 +1,9 @@
 """Export a champion as one self-contained Python file that needs numpy only.
 
-``export_numpy(champion, out)`` (``mbeann-jax export CHAMPION --format numpy``) writes a
-Python file that holds everything a champion's actions depend on, so that it can be run,
-read or converted without this library:
-
-* the parameters as the networks run them: each weight and bias rounded to float32 (as
-  :func:`~mbeann_jax.bridge.phenotype.transform` compiles them), written as the float64
-  decimals equal to those float32 values, node by node in the library's slot order (slot =
-  node id: inputs, outputs, hidden nodes), each node's links in source-slot order;
-* the network step of :class:`~mbeann_jax.bridge.phenotype.HostNetwork`, the float64 host
-  network that the native MuJoCo backend and the Gymnasium replay run: the gain
-  :data:`~mbeann_jax.bridge.phenotype.GAIN`, the two-phase update (every hidden node from the
-  current inputs and the previous step's values, then every output from the current inputs,
-  the new hidden values and the previous outputs), each weighted sum taken over the node's
-  links in source-slot order from 0.0, the sigmoid ``1 / (1 + exp(-u))`` with the C
-  library's ``exp`` (what ``scipy.special.expit`` computes);
-* the input ``clip((obs - mean) / std, -clip, clip)`` with the champion's normalizer (none for
-  MBEANN without normalization) and the action mapping ``y (high - low) + low`` with the
-  library's bounds ``[-1, 1]`` (``2 y - 1``) whatever the environment's action space;
-* the task, its Gymnasium options and episode length (from the run's ``config.json`` next to
-  the ``champions/`` folder, when there is one) for its ``__main__``, which plays episodes in
-  ``gymnasium.make(task)`` when Gymnasium is installed.
-
-A champion of a task that is not a Gymnasium one is exported for what it was evaluated on
-(:func:`task_kind`): an env's (``PointReach-v0``, a brax env of the user's) acts as above, step
-by step, and its ``__main__`` prints its first action for an observation and how to call it; a
-:class:`~mbeann_jax.problems.FitnessProblem`'s ``Policy()(x)`` is what the fitness function's
-``forward(params, x)`` gave (the outputs in [0, 1] of one update from the zero state, for
-inputs of shape ``(..., n_inputs)`` as given: no normalizer, no action mapping), and its
-``__main__`` prints them for an input (``--input 0,1``). Telling the two apart imports the
-task's module, so a task of the user's is exported where its module can be imported.
-
-The exported policy's actions equal those of the library's host network bit for bit, so its
-returns in ``gymnasium.make`` equal :func:`mbeann_jax.analysis.replay.gymnasium_returns`
-episode for episode (``tests/test_export.py``). The MJX evaluator runs the float32 device
-network (:func:`~mbeann_jax.bridge.phenotype.forward`), which agrees with it to float32
-rounding only. The champion file format is in ``docs/formats.md``.
-
-Example:
-    >>> export_numpy("runs/x/champions/trial00_best.json", "policy.py")  # doctest: +SKIP
-    >>> # python policy.py --episodes 5, or: from policy import Policy
+``export_numpy(champion, out)`` (``mbeann-jax export``) writes the champion's parameters, the
+host network's step, the input clip and the action mapping, so that its actions equal the
+library's host network's bit for bit. What the file holds: ``docs/architecture.md``
+("Module notes").
 """
 
 from __future__ import annotations

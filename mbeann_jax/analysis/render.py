@@ -1,32 +1,10 @@
 """Render a champion's episode with MuJoCo's renderer, headless included.
 
-:func:`episode_frames` plays one episode of a champion (a genome plus the normalizer it was
-evolved with) in the Gymnasium environment of its task, created with
-``gymnasium.make(task, render_mode="rgb_array", width=..., height=...)``, which draws with
-``mujoco.Renderer``. The network runs on the host (``phenotype.transform`` then
-``phenotype.HostNetwork``, float64): ``action = low + y (high - low)`` (``2 y - 1``) of the
-normalized observation ``clip((obs - mean) / std, -c, c)`` with the champion's normalizer and
-``obs_clip`` c (the raw observation when the champion has no normalizer, as MBEANN).
-
-Headless machines need an off-screen OpenGL: OSMesa on a CPU machine
-(``apt-get install -y libosmesa6`` and ``MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa``) or Mesa's
-EGL, which renders on the CPU as well (``MUJOCO_GL=egl PYOPENGL_PLATFORM=egl``) and on a GPU
-machine uses the GPU; :func:`headless_backend` picks the one whose library is
-installed. MuJoCo reads ``MUJOCO_GL`` when it is first imported, so set it
-before importing ``mujoco`` (or anything that imports it); :func:`configure_headless_gl` does
-that when it is still possible. :func:`check_gl` renders one tiny frame and raises a
-``RuntimeError`` that says what to install and set when no OpenGL context can be made, instead
-of MuJoCo's ``mjr_makeContext`` fatal error.
-
-:func:`frames_to_strip` tiles a few frames into one image and :func:`frames_to_animation` makes
-a matplotlib animation (``anim.to_jshtml()`` shows it in a notebook without ffmpeg);
-:func:`save_gif` writes an animated GIF with Pillow.
-
-Example:
-    >>> configure_headless_gl()                                   # doctest: +SKIP
-    >>> frames, info = episode_frames("runs/x/champions/trial00_best.json", steps=200)
-    ... # doctest: +SKIP
-    >>> plt.imshow(frames_to_strip(frames, n=6))                  # doctest: +SKIP
+:func:`episode_frames` plays one episode in ``gymnasium.make(task, render_mode="rgb_array")``
+with the float64 host network; :func:`headless_backend`, :func:`configure_headless_gl` and
+:func:`check_gl` set up off-screen OpenGL (OSMesa or EGL); :func:`frames_to_strip`,
+:func:`frames_to_animation` and :func:`save_gif` show frames. Headless set-up:
+``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations

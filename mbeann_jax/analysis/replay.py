@@ -1,17 +1,8 @@
 """Replay saved champions: in the real Gymnasium environment (CPU MuJoCo) and in MJX.
 
-A champion file (``champions/trial{k:02d}_best.json``, format in ``docs/architecture.md``)
-holds the genome and the normalizer it was evolved with. :func:`gymnasium_returns` runs it in
-``gymnasium.make(task)`` with the float64 :class:`~mbeann_jax.bridge.phenotype.HostNetwork`;
-:func:`mjx_returns` runs it in the run's own evaluator (same batch program as evolution).
-:func:`replay_best_champion` and :func:`replay_trial_champions` replay the champions of the
-pooled runs of one algorithm (``history_io.RunData``), as ``report`` does.
-Network input: ``clip((obs - mean) / std, -obs_clip, obs_clip)`` with the champion's
-normalizer, or the raw observation when it has none (MBEANN).
-
-Example:
-    >>> champ = load_best_champion("runs/x")                  # doctest: +SKIP
-    >>> gymnasium_returns(champ, episodes=10, max_steps=1000)  # doctest: +SKIP
+:func:`gymnasium_returns` runs a champion in ``gymnasium.make(task)`` with the float64 host
+network, :func:`mjx_returns` in the run's own evaluator; :func:`replay_best_champion` and
+:func:`replay_trial_champions` replay the champions of pooled runs, as ``report`` does.
 """
 
 from __future__ import annotations

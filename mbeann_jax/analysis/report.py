@@ -1,47 +1,9 @@
 """``report(run_dirs, out_dir)``: the paper's figures and statistics for a set of runs.
 
-For every task found among the run directories (``config.json``'s ``task``), with the runs
-grouped by algorithm (``config.json``'s ``algorithm``; several runs of one algorithm are
-pooled as more trials), this writes into ``out_dir``:
-
-* ``<task>_fitness.png``: best fitness per generation, mean +/- std over trials (Figs. 4, 7, 10);
-* ``<task>_topology.png``: hidden nodes and links of each generation's best individual,
-  mean +/- std over trials (Figs. 5, 8, 11);
-* ``<task>_final.png``: the final-generation best fitness of every trial, box plot with the
-  trials as points (Figs. 6, 9, 12);
-* ``<task>_steps.png``: best fitness so far against the environment steps spent, mean +/- std
-  over trials (not in the paper; the fair axis for the OpenAI-ES baseline, which spends the
-  same budget in more generations); drawn when every history has ``env_steps``;
-* ``report.md``: per task, the runs (with a warning for an incomplete run or pooled runs whose
-  settings differ), a summary of the final best fitness per algorithm, the figures, and the
-  two-sided Mann-Whitney U tests between every pair of algorithms with Bonferroni correction
-  (factor = number of pairs) at ``alpha`` (0.05 in the paper); then the same summary and tests
-  for the links of each trial's final best individual (the paper states its topology claims
-  from the figures only; the tests say which differences the trials support);
-  Per run, its cost (:func:`run_cost`): the env steps its episodes took and those the device
-  executed (``history.csv``'s ``env_steps`` and ``env_steps_executed``, summed), their ratio
-  (the lockstep batch's waste) and its evaluation seconds (``time_eval``, once per generation);
-* ``report.json``: the same numbers for programs.
-
-With ``gymnasium_episodes=N`` (> 0), each algorithm's best-ever champion (the fittest over all
-its pooled runs and trials) is also replayed for N episodes in the real ``gymnasium.make(task)``
-(reset seeds 0 to N-1, the run's episode length and Gymnasium options; a task without a
-Gymnasium counterpart is skipped), and ``report.md`` / ``report.json`` get those returns. A
-champion's fitness is one episode, so the replay shows how much of it was luck.
-
-With ``trial_episodes=N`` (> 0), every trial's best-ever champion is replayed the same way, and
-its mean return over the N resets becomes one value per trial: a counterpart of the final best
-fitness that a lucky reset cannot inflate. ``report.md`` / ``report.json`` get its summary and
-the same pairwise tests as the fitness (not in the paper, which ranks by fitness alone).
-
-``<task>`` is the task name in lower case (``halfcheetah-v5``). A directory without a
-``history.csv`` is searched one level down, so the output folder of
-``mbeann_jax.runs.experiment.experiment`` (``out/<algorithm>/``) can be passed as a single
-directory.
-
-Example:
-    >>> rep = report(["runs/exp"], "runs/exp/report")           # doctest: +SKIP
-    >>> print(rep.markdown_path.read_text())                     # doctest: +SKIP
+Per task found among the run directories (any algorithm; runs of one algorithm pooled as more
+trials): the fitness, topology, final-fitness and env-step figures, ``report.md`` with the
+Mann-Whitney U tables, and ``report.json``; optionally replays of the champions in
+``gymnasium.make``. What each file holds: ``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations

@@ -1,38 +1,9 @@
-"""Checkpoints of the whole run state with orbax-checkpoint.
+"""Checkpoints with orbax-checkpoint: atomic, digested, restored newest-intact-first.
 
-A checkpoint is one orbax step directory (step = the next generation to evaluate) with two
-items:
-
-* ``arrays``: a nested dict of numpy arrays (``StandardSave``): per trial the population's
-  genomes packed as flat concatenated arrays with per-genome counts (:func:`pack_genomes`),
-  the normalizer sums, and the last fitness;
-* ``meta``: JSON (``JsonSave``): format version, the resolved configuration, seeds, the
-  generation, the numpy ``bit_generator.state`` of every trial (big integers as strings), the
-  best-ever champions, the history rows, and a SHA-256 digest.
-
-Format versions: 2 (what this release writes) digests every array and the metadata itself
-(its canonical JSON, every key but ``digest``), so a changed setting, generator state or
-history row in ``meta`` is detected like a changed array; 1 digested the arrays only and is
-still read (its metadata is then checked only by the readers' own consistency checks).
-
-orbax writes a step into a temporary directory and renames it when complete, so a crash never
-leaves a half-written checkpoint that looks valid. On restore, a missing item, an unreadable
-file or a digest mismatch raises :class:`CheckpointDamaged` (a :class:`CheckpointError`; never
-a silent restart). :func:`restore_intact` restores the newest checkpoint that is intact,
-passing over damaged newer ones with a :class:`CheckpointWarning` that names them, and moving
-them out of the way (``<checkpoints>.damaged/<step>``) so that the run can save those steps
-again.
-
-Generators are rebuilt from a fixed table of numpy bit generators (:data:`BIT_GENERATORS`),
-never by looking up a name read from the file.
-
-orbax refuses zero-size arrays, so those are left out of ``arrays`` and listed (dtype and
-shape) in ``meta["empty"]``.
-
-A restore that fails on a damaged file leaves reads of the other files in flight, which end
-after orbax has closed their event loop; the ``RuntimeError: Event loop is closed`` that each
-then raises, which Python would print as a traceback, is logged at DEBUG level instead
-(:func:`quiet_closed_loop_callbacks`).
+A checkpoint is one orbax step directory (step = the next generation to evaluate) with an
+``arrays`` item (nested numpy arrays) and a ``meta`` item (JSON, with a SHA-256 digest of
+both); genomes are packed as flat arrays (:func:`pack_genomes`), generators as their bit
+generator's state. Format and recovery rules: ``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations

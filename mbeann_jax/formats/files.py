@@ -1,22 +1,9 @@
-"""Reading the project's files with errors that name the file and what is wrong with it.
+"""Reading and writing the project's files with errors that name the file and what is wrong.
 
-Everything a run directory holds is read through these helpers, so that a damaged, truncated
-or foreign file gives one line naming it (``mbeann-jax: error: runs/x/config.json is not valid
-JSON (line 1 column 7: ...)``) instead of a bare parser message or a traceback:
-
-* :func:`read_json` parses a JSON file and checks its top level; :func:`write_json` writes one
-  atomically, with finite numbers only (NaN and infinities as ``null``);
-* :func:`read_csv` reads a CSV file and drops a last row cut off mid-write (a kill while
-  ``history.csv`` was being appended leaves one), with a :class:`FileWarning` saying so;
-* :func:`run_config` reads ``config.json`` of a run directory into its ``Config``;
-* :func:`check_output_dir` refuses to write a new run into a file, or into a non-empty folder
-  that holds no run;
-* :func:`holds_no_generation` tells a run directory that never completed a generation (a run
-  that failed before its first one), which a new run may replace, from one that did.
-
-:class:`FileError` (a ``ValueError``, so the command line reports it with exit status 2)
-carries the path; :class:`NoChampionError` tells "no champion file yet" apart from "a champion
-file that cannot be read", which must never be passed over silently.
+:func:`read_json` and :func:`read_csv` (which drops a last row cut off mid-write, with a
+:class:`FileWarning`), :func:`write_json` (atomic; finite numbers only, NaN and infinities as
+``null``), :func:`check_output_dir`, :func:`holds_no_generation` and :func:`run_record`;
+:class:`FileError` (a ``ValueError``) carries the path.
 """
 
 from __future__ import annotations

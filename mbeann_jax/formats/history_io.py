@@ -1,16 +1,8 @@
-"""Read run directories: ``config.json``, ``history.csv`` and champion files.
+"""Read run directories for figures and statistics: ``history.csv`` and ``config.json``.
 
-A run directory is written by ``mbeann_jax.run(..., out=DIR)`` (layout in
-``docs/architecture.md``). ``history.csv`` has one row per generation and trial with the columns
-:data:`HISTORY_COLUMNS`; this module loads it into a dict of numpy arrays (no pandas) and offers
-the per-generation views the figures need: a ``(trials, generations)`` matrix of one column, and
-the final best fitness of every trial.
-
-Example:
-    >>> run = load_run("runs/halfcheetah/split-mbeann")        # doctest: +SKIP
-    >>> gens, best = run.matrix("best")                       # doctest: +SKIP
-    >>> run.final_best()                                      # doctest: +SKIP
-    array([1834.2, 1702.9])
+:data:`HISTORY_COLUMNS` are the columns of every run's ``history.csv``; :func:`read_history`
+loads one into numpy arrays (no pandas) and :func:`load_run` a run directory into a
+:class:`RunData` with its per-generation views (:meth:`RunData.matrix`, :meth:`RunData.final_best`).
 """
 
 from __future__ import annotations

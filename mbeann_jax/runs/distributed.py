@@ -1,31 +1,8 @@
 """Multi-host runs: ``jax.distributed`` processes that each run their share of the trials.
 
-Trials are independent (trial k has seed ``seed + k`` and its own generator, population and
-normalizer; ``mbeann_jax.runs.evolution``), so several processes (one per host) need no
-communication during a run: each one runs, mutates and evaluates its own trials on its own
-(local) devices, sharded over them as on one host (``mbeann_jax.evaluation.mjx``), and writes its
-own run directory. ``jax.distributed`` only ties the processes together (process ids, a
-coordinator, one start barrier); it is what a later cross-host evaluation would build on.
-
-The partition rule (:func:`trial_share`): with K trials and P processes, process p owns the
-contiguous block of global trials ``[start_p, start_p + n_p)`` where the first ``K mod P``
-processes get ``ceil(K / P)`` trials and the others ``floor(K / P)``. It runs them as
-``run(config, trials=n_p, seed=seed + start_p, out=OUT/process{p})``, so its local trial j is
-global trial ``start_p + j`` with seed ``seed + start_p + j``: the same as trial ``start_p + j``
-of a one-process K-trial run (bitwise where batches do not change the evaluator's rounding: the
-native backend and the toy task; see :mod:`mbeann_jax.evaluation.mjx`). (Contiguous blocks rather
-than ``p::P`` strides, because a run's trial seeds are consecutive; the balance is the same.)
-
-One command per host (``docs/scaling.md``)::
-
-    JAX_COORDINATOR_ADDRESS=host0:1234 JAX_NUM_PROCESSES=2 JAX_PROCESS_ID=<p> \\
-        python -m mbeann_jax.launch run --task Hopper-v5 --algorithm split-mbeann \\
-        --trials 30 --seed 0 --out runs/hopper
-
-takes the ``mbeann-jax run`` options, replaces ``--trials``, ``--seed`` and ``--out`` by the
-process's share and calls ``mbeann-jax run``. Each process directory is an ordinary run
-directory (``mbeann-jax resume runs/hopper/process1`` resumes one host's share);
-:func:`gather_rows` reads all of them back with global trial numbers.
+Trials are independent, so each process runs a contiguous block of them (:func:`trial_share`)
+into its own run directory, with the seeds they have in a one-process run; :func:`gather_rows`
+reads the processes' histories back with global trial numbers. How to launch: ``docs/scaling.md``.
 """
 
 from __future__ import annotations

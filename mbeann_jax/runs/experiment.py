@@ -1,57 +1,10 @@
 """``experiment(task, algorithms, trials, out, **overrides)``: the paper's comparison, resumable.
 
-Each algorithm runs ``trials`` independent trials at the paper's settings
-(``mbeann_jax.settings.presets.for_task``: population, generations, step size, mutation
-probabilities, tournament size population / 10; a task of your own gets the generic ones),
-with any override applied to every algorithm, into its own run directory ``out/<algorithm>/``
-(``mbeann_jax.run(config, trials, seed, out=...)``). All algorithms share the seed, so trial k
-of every algorithm has seed ``seed + k``.
-
-An experiment can span several calls (a job killed by a time limit, or ``stop_after``): calling
-``experiment`` again with the same arguments inspects each run directory and
-
-* skips an algorithm whose run is complete (every trial has every generation in
-  ``history.csv``);
-* resumes a partial run from its newest intact checkpoint (``mbeann_jax.run(...,
-  resume=True)``; a damaged newer one is passed over with a warning), or starts it again,
-  with a warning, when it was stopped before its first checkpoint;
-* starts an algorithm that has no run directory yet;
-* refuses (``ValueError``) a run directory whose ``config.json`` describes another
-  configuration, trial count or seed, naming the settings that differ.
-
-The MBEANN algorithms advance in lockstep (``batch_algorithms=True``, one loop of
-:mod:`mbeann_jax.runs.driver` as :func:`mbeann_jax.runs.evolution.run_together`): each generation,
-the algorithms that share a batch (with the paper's presets all four: MBEANN's episodes go
-unclipped, the others' clipped, each episode with its own clip) are evaluated in one device
-batch. Every run draws exactly
-the random numbers it draws alone, and its results are bitwise those it has alone on the native
-backend and the toy task; with MJX on the MuJoCo tasks they agree only to float32 rounding,
-which the dynamics amplify (:mod:`mbeann_jax.evaluation.mjx`). The device batches are larger,
-which is what a GPU needs.
-
-``out/experiment.json`` records the request and each algorithm's status; a call reads it back
-first, and a damaged one, or one of another task, is an error naming it. The figures and tests
-are left to :func:`mbeann_jax.analysis.report.report` (``report(out, out / "report")``).
-
-The name ``"openai-es"`` adds the fixed-topology OpenAI-ES baseline
-(:mod:`mbeann_jax.algorithms.openai_es`), run last with the IN-MBEANN preset's task settings
-and, where the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its
-mean), or the budget ``es_env_steps`` names. The latter lets the baseline run as an experiment
-of its own, for example once for all the trials of several experiments, in one larger device
-batch: on HalfCheetah-v5 SPLIT-MBEANN's budget is exactly ``generations x population x 1000``.
-A partial OpenAI-ES run resumes from its latest checkpoint (or starts again if it has none
-yet). Without ``es_env_steps``, while any MBEANN run of the experiment is unfinished, the
-baseline waits (action ``"waiting"``); it starts in the call that finds (or makes) the MBEANN
-runs complete, with what is left of that call's ``time_limit``. With ``es_env_steps`` it runs
-beside the MBEANN runs instead, asked with them every generation by the one loop
-(:mod:`mbeann_jax.runs.driver`), its episodes in their device batch, and ``es_trials`` /
-``es_seed`` may give it other trials than theirs. No threads: every run advances in one loop
-under one clock.
-
-Example:
-    >>> res = experiment("HalfCheetah-v5", ["mbeann", "split-mbeann"], trials=30,
-    ...                  out="runs/halfcheetah")                      # doctest: +SKIP
-    >>> report(res.out, res.out / "report")                            # doctest: +SKIP
+Every algorithm runs ``trials`` trials of its preset (``presets.for_task``, the overrides
+applied) into ``out/<algorithm>/``, the MBEANN variants in one device batch; calling it again
+skips complete runs, resumes partial ones and starts the rest. ``"openai-es"`` adds the
+baseline at SPLIT-MBEANN's env-step budget (or ``es_env_steps``). Behaviour in detail:
+``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations

@@ -1,20 +1,8 @@
 """Callbacks for the generation loop that write what a run does where a user looks at it.
 
-:class:`TensorBoardCallback` writes the history columns of every generation as TensorBoard
-scalars, one event folder per run and trial; pass it as the ``callback`` of
-``mbeann_jax.run``, ``run_together``, ``resume``, ``experiment`` or ``run_openai_es`` (the
-command line: ``--tensorboard DIR``). It needs ``tensorboardX`` (installed with brax; also the
-``tensorboard`` extra of the package), imported only when a writer is made, so the library
-does not require it.
-
-Example:
-    >>> from mbeann_jax import presets, run
-    >>> from mbeann_jax.runs.logging_hooks import TensorBoardCallback
-    >>> with TensorBoardCallback("runs/tb") as tb:                       # doctest: +SKIP
-    ...     run(presets.paper("PointReach-v0", "split-mbeann"), trials=2, callback=tb)
-
-Then ``tensorboard --logdir runs/tb`` shows ``best``, ``mean``, ``best_ever``, ... of every
-trial against the generation.
+:class:`TensorBoardCallback` writes every generation's history columns as TensorBoard scalars,
+one event folder per run and trial (``--tensorboard DIR``); it needs ``tensorboardX``, imported
+only when a writer is made. Usage: ``docs/callbacks.md``.
 """
 
 from __future__ import annotations

@@ -1,28 +1,9 @@
 """Whether a run's batch fits the machine: a cheap estimate, checked before generation 0.
 
-An MBEANN run holds ``trials x population`` genomes on the host, and evaluates them all in
-one batch each generation. :func:`check_batch_fits` (called where a run's settings are
-validated, before anything is built or evaluated) estimates the memory of that batch at
-generation 0, when every network is the initial one, and refuses a run that cannot fit:
-
-* host: per genome, the evaluated genome and its child (both alive while a generation is
-  bred), its compiled network (``bridge.phenotype.transform``: ``4 N^2 + 5 N`` bytes at
-  capacity ``N``) and the evaluator's padded copy of it, and the per-episode inputs and
-  results (normalizer, observation sums, returns); the sizes of a genome's arrays and Python
-  objects were measured (:data:`GENOME_BYTES`);
-* device (the JAX evaluators, MJX and the ``function`` backend): per episode, the compiled
-  network, its node values and the per-episode inputs and outputs the evaluator places on the
-  device (the episode queue's slots are sized within the device's memory by the evaluator
-  itself); on a CPU this is host memory too, and counts there.
-
-The estimate is a lower bound: networks grow as they evolve. The selection itself needs
-``O(population)`` memory (``genomes.selection``).
-
-Example:
-    >>> from mbeann_jax import presets
-    >>> cfg = presets.paper("Hopper-v5", "split-mbeann", population=200)
-    >>> estimate(cfg, trials=4).genomes
-    800
+:func:`check_batch_fits` estimates the host (and device) memory of an MBEANN run's
+``trials x population`` genomes, networks and episode arrays at generation 0 (a lower bound:
+networks grow) and refuses a run that cannot fit; what it counts:
+``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations
