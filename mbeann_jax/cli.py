@@ -17,14 +17,15 @@ import math
 import os
 import sys
 from collections.abc import Sequence
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mbeann_jax import cli_checks
+from mbeann_jax import __version__, cli_checks
 from mbeann_jax.formats import files
-from mbeann_jax.settings.config import ALGORITHMS
+from mbeann_jax.settings.config import ALGORITHMS, Config
 
 # Settings that the sub-commands take as their own arguments (or not at all) rather than as
 TASK_HELP = (
@@ -73,8 +74,6 @@ def add_setting_flags(parser: argparse.ArgumentParser, skip: Sequence[str] = ())
     Returns:
         The setting names that got a flag (the namespace attributes to read back).
     """
-    from mbeann_jax.settings.config import Config
-
     names = []
     for _, _, field in Config._layout():
         if field.name in _NOT_FLAGS or field.name in skip:
@@ -116,13 +115,9 @@ def package_version() -> str:
     Returns:
         The version, e.g. ``"0.1.0"``.
     """
-    from importlib import metadata
-
     try:
         return metadata.version("mbeann-jax")
     except metadata.PackageNotFoundError:
-        from mbeann_jax import __version__
-
         return __version__
 
 
@@ -294,14 +289,14 @@ def _tensorboard(args: argparse.Namespace):
     if getattr(args, "tensorboard", None) is None:
         yield None
         return
-    from mbeann_jax.runs.logging_hooks import TensorBoardCallback
+    from mbeann_jax.runs.logging_hooks import TensorBoardCallback  # lazily: no JAX for --help
 
     with TensorBoardCallback(args.tensorboard) as tb:
         yield tb
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from mbeann_jax import presets
+    from mbeann_jax import presets  # lazily: the parser answers without loading JAX
     from mbeann_jax.runs.evolution import run
 
     config = presets.for_task(args.task, args.algorithm, **_overrides(args))
@@ -348,7 +343,7 @@ def _summary(history, out: str) -> int:
 
 
 def _cmd_resume(args: argparse.Namespace) -> int:
-    from mbeann_jax.runs.evolution import resume
+    from mbeann_jax.runs.evolution import resume  # lazily: the parser answers without loading JAX
 
     with _tensorboard(args) as callback:
         history = resume(
@@ -362,7 +357,7 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from mbeann_jax.analysis import replay
+    from mbeann_jax.analysis import replay  # lazily: the parser answers without loading JAX
     from mbeann_jax.problems import task_kind
     from mbeann_jax.runs.run_dir import read_run
     from mbeann_jax.settings.config import PAPER_TASKS
@@ -434,7 +429,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_experiment(args: argparse.Namespace) -> int:
-    from mbeann_jax.analysis.report import report
+    from mbeann_jax.analysis.report import report  # lazily: the parser answers without loading JAX
     from mbeann_jax.runs.experiment import experiment
 
     out = args.out or f"runs/{args.task}"
@@ -467,7 +462,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from mbeann_jax.analysis.report import report
+    from mbeann_jax.analysis.report import report  # lazily: the parser answers without loading JAX
 
     out = args.out or str(Path(args.run_dirs[0]) / "report")
     rep = report(
@@ -486,7 +481,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from mbeann_jax.analysis.export import export_numpy
+    from mbeann_jax.analysis.export import export_numpy  # lazily: no JAX for --help
 
     out = export_numpy(args.champion, args.out)
     print(f"wrote {out} (import its Policy, or run it: python {out} --help says how)")
@@ -526,7 +521,7 @@ def enable_compilation_cache() -> str | None:
     Returns:
         The cache directory in use, or None.
     """
-    import jax
+    import jax  # lazily: the parser answers without loading JAX
 
     path = os.environ.get(
         "MBEANN_JAX_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "mbeann_jax", "xla")

@@ -15,10 +15,14 @@ import math
 import signal
 import sys
 import threading
+import time
 import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
+
+from mbeann_jax.formats import checkpoint as ckpt
+from mbeann_jax.formats.files import FileWarning, holds_no_generation
 
 INTERRUPTED = 130
 """Exit status after Ctrl-C (128 + SIGINT), as shells report it."""
@@ -113,9 +117,6 @@ def sigterm_as_interrupt() -> Iterator[None]:
 def _saved(run_dir: Path) -> tuple[int | None, bool]:
     """What an interrupted run left in ``run_dir``: the newest complete checkpoint step (None
     if none) and whether any generation completed (a history row or a checkpoint)."""
-    from mbeann_jax.formats import checkpoint as ckpt
-    from mbeann_jax.formats.files import holds_no_generation
-
     try:
         step = ckpt.latest_step(run_dir / "checkpoints")
     except Exception:  # an unreadable checkpoint folder: say nothing of a checkpoint
@@ -167,7 +168,7 @@ def interrupted_message(args: argparse.Namespace, interrupt: BaseException | Non
 
 def _experiment_message(head: str, args: argparse.Namespace) -> str:
     """:func:`interrupted_message` of ``experiment``: what each algorithm's run holds."""
-    from mbeann_jax.runs.experiment import parse_algorithms
+    from mbeann_jax.runs.experiment import parse_algorithms  # loads JAX: only when needed
 
     root = Path(args.out or f"runs/{args.task}")
     try:
@@ -194,8 +195,6 @@ def _experiment_message(head: str, args: argparse.Namespace) -> str:
 
 def show_file_warnings() -> None:
     """Print :class:`mbeann_jax.formats.files.FileWarning` as ``mbeann-jax: warning: ...`` lines."""
-    from mbeann_jax.formats.files import FileWarning
-
     previous = warnings.showwarning
     if getattr(previous, "_mbeann_file_warnings", False):
         return  # already installed (main called again in one process)
@@ -241,9 +240,6 @@ def finish_background_writes(timeout: float = 60.0) -> None:
     Args:
         timeout: the most seconds to wait in all; a second Ctrl-C stops the wait.
     """
-    import threading
-    import time
-
     deadline = time.monotonic() + timeout
     try:
         for t in threading.enumerate():

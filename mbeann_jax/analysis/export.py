@@ -18,6 +18,7 @@ import numpy as np
 
 from mbeann_jax.formats.champion import load_champion
 from mbeann_jax.formats.files import FileError
+from mbeann_jax.formats.history_io import load_config
 
 FORMATS = ("numpy",)
 """The export formats."""
@@ -26,8 +27,6 @@ FORMATS = ("numpy",)
 def _run_record(champion_path: Path) -> dict[str, Any]:
     """The ``config.json`` of the run a champion file belongs to (``../config.json``), or
     ``{}``."""
-    from mbeann_jax.formats.history_io import load_config
-
     if champion_path.resolve().parent.name != "champions":
         return {}
     return load_config(champion_path.resolve().parent.parent)
@@ -55,6 +54,7 @@ def task_kind(task: str, record: dict[str, Any] | None = None) -> str:
         ValueError: when the task's module cannot be imported (a
             :class:`~mbeann_jax.envs.TaskImportError`, naming it) or the task is unknown.
     """
+    # The task's kind needs its module; these import JAX, which an export does not otherwise.
     from mbeann_jax import problems
     from mbeann_jax.evaluation.interface import PAPER_TASKS
 
@@ -109,7 +109,7 @@ def champion_network(champion: dict[str, Any]) -> dict[str, Any]:
         :class:`~mbeann_jax.bridge.phenotype.HostNetwork` sums; a link of weight 0 adds
         nothing and is left out.
     """
-    from mbeann_jax.bridge.phenotype import transform
+    from mbeann_jax.bridge.phenotype import transform  # imports JAX: only when compiled
 
     genome = champion["genome"]
     pop = transform([genome])
@@ -149,7 +149,7 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
             imported here (:func:`task_kind`).
     """
     import mbeann_jax
-    from mbeann_jax.bridge.phenotype import GAIN
+    from mbeann_jax.bridge.phenotype import GAIN  # imports JAX: only when a file is written
 
     path = Path(champion_path)
     champion = load_champion(path)

@@ -9,6 +9,7 @@ with the float64 host network; :func:`headless_backend`, :func:`configure_headle
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 import sys
 import warnings
@@ -47,8 +48,6 @@ def headless_backend() -> str:
     Returns:
         The backend name, a value for ``MUJOCO_GL``.
     """
-    import ctypes.util
-
     if ctypes.util.find_library("OSMesa"):
         return "osmesa"
     if ctypes.util.find_library("EGL"):
@@ -93,7 +92,7 @@ def check_gl() -> str:
         RuntimeError: with install/set-up instructions when no OpenGL context can be made.
     """
     try:
-        import mujoco
+        import mujoco  # read MUJOCO_GL when first imported: configure_headless_gl goes first
     except Exception as e:  # pragma: no cover - mujoco is a dependency
         raise _gl_error(e) from e
     model = mujoco.MjModel.from_xml_string(
@@ -200,9 +199,9 @@ def episode_frames(
             "std": np.asarray(normalizer["std"], np.float64),
             "clip": normalizer.get("clip", 5.0),
         }
-    import gymnasium as gym
+    import gymnasium as gym  # optional and slow to import, as MuJoCo, matplotlib and Pillow here
 
-    from mbeann_jax.bridge.phenotype import (
+    from mbeann_jax.bridge.phenotype import (  # imports JAX: only when an episode is played
         HostNetwork,
         network_inputs,
         outputs_to_actions,
@@ -212,7 +211,7 @@ def episode_frames(
     kwargs = dict(env_kwargs or {})
     if camera is not None:
         kwargs.setdefault("camera_name", camera)
-    from mbeann_jax.envs.quiet import mujoco_warnings_to_log
+    from mbeann_jax.envs.quiet import mujoco_warnings_to_log  # imports MuJoCo
 
     try:
         with mujoco_warnings_to_log(task):  # HalfCheetah's settotalmass warning

@@ -14,11 +14,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from mbeann_jax.bridge.phenotype import HostNetwork, network_inputs, outputs_to_actions, transform
+from mbeann_jax.evaluation.interface import get_evaluator
 from mbeann_jax.formats.champion import load_champion  # re-exported: the one champion reader
 from mbeann_jax.formats.files import NoChampionError
-from mbeann_jax.formats.history_io import RunData
+from mbeann_jax.formats.history_io import RunData, read_history
+from mbeann_jax.problems import task_kind
 from mbeann_jax.settings.config import Config
 
 
@@ -71,8 +74,6 @@ def _no_finite_fitness(run_dir: str | os.PathLike[str], trial: int | None) -> st
     (NaN or infinite) counts as ``-inf`` and never becomes a champion. Returns ``""`` when
     the history has a finite fitness for ``trial`` (None: any trial), or cannot be read.
     """
-    from mbeann_jax.formats.history_io import read_history
-
     try:
         h = read_history(Path(run_dir) / "history.csv")
     except (OSError, ValueError):
@@ -120,9 +121,9 @@ def gymnasium_returns(
     Returns:
         (episodes,) returns.
     """
-    import gymnasium
+    import gymnasium  # an optional dependency (the gymnasium extra), slow to import
 
-    from mbeann_jax.envs.quiet import mujoco_log_off, mujoco_warnings_to_log
+    from mbeann_jax.envs.quiet import mujoco_log_off, mujoco_warnings_to_log  # with gymnasium
 
     with mujoco_warnings_to_log(champion["task"]):  # HalfCheetah's settotalmass warning
         env = gymnasium.make(
@@ -181,9 +182,6 @@ def mjx_returns(
     Returns:
         (episodes,) returns (NaN for diverged episodes).
     """
-    from mbeann_jax.evaluation.interface import get_evaluator
-    from mbeann_jax.problems import task_kind
-
     backend = "function" if task_kind(config.task) == "fitness" else "mjx"
     ev = get_evaluator(config.eval_spec(backend=backend)) if evaluator is None else evaluator
     genome = champion["genome"]
@@ -279,8 +277,6 @@ def replay_trial_champions(
         One ``{"run", "trial", "generation", "fitness", "gym_mean", "gym_std", "returns"}`` per
         trial that has a best-champion file, in run order, then trial order.
     """
-    from tqdm.auto import tqdm
-
     jobs = [(run, trial) for run in runs for trial in run.trials.tolist()]  # sorted, distinct
     out: list[dict[str, Any]] = []
     for run, trial in tqdm(jobs, desc=progress, unit="champion", disable=progress is None):

@@ -24,6 +24,7 @@ from mbeann_jax.analysis import plot
 from mbeann_jax.analysis.replay import replay_best_champion, replay_trial_champions
 from mbeann_jax.analysis.stats import ComparisonTable, pairwise_mann_whitney
 from mbeann_jax.formats.history_io import RunData, load_run
+from mbeann_jax.settings.config import PAPER_TASKS
 
 LOGGER = logging.getLogger("mbeann_jax.analysis")
 """The report's warnings (trials without a finite fitness) also go here, so that the command
@@ -414,9 +415,7 @@ def report(
         ValueError: if a run's history is empty, or ``gymnasium_episodes`` or
             ``trial_episodes`` is not an integer >= 0.
     """
-    import matplotlib.pyplot as plt
-
-    from mbeann_jax.settings.config import PAPER_TASKS
+    import matplotlib.pyplot as plt  # slow to import: only when figures are drawn
 
     for name, value in (
         ("gymnasium_episodes", gymnasium_episodes),

@@ -14,6 +14,7 @@ import logging
 import os
 import shutil
 import sys
+import traceback
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -288,7 +289,7 @@ def _canonical_json(value: Any) -> str:
 
 
 def _manager(directory: str | os.PathLike[str], keep: int | None = None, create: bool = False):
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # slow to import: readers of run directories never need it
 
     options = ocp.CheckpointManagerOptions(
         max_to_keep=keep, create=create, enable_async_checkpointing=False
@@ -315,7 +316,7 @@ def save_checkpoint(
             ``empty`` are added).
         keep: number of checkpoints to keep.
     """
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # as in _manager
 
     flat = _flatten(arrays)
     empty = {p: [a.dtype.str, list(a.shape)] for p, a in flat.items() if a.size == 0}
@@ -372,8 +373,6 @@ def latest_step(directory: str | os.PathLike[str]) -> int | None:
 
 def _closed_loop_callback(unraisable: Any) -> bool:
     """Whether an unraisable error is a read's call into an event loop that has closed."""
-    import traceback
-
     error = unraisable.exc_value
     if unraisable.object is not None or not isinstance(error, RuntimeError):
         return False
@@ -426,7 +425,7 @@ def restore_checkpoint(
         CheckpointDamaged: if it cannot be read, is of an unknown format or version, or its
             digest does not match its arrays and (format 2) its metadata.
     """
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # as in _manager
 
     if not Path(directory).is_dir():
         raise CheckpointError(f"no checkpoint directory {directory}")

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from mbeann_jax.formats.champion import load_champion  # noqa: F401  (the one champion reader)
+from mbeann_jax.formats.files import FileError, read_csv, read_json
 
 DOCUMENTED_COLUMNS: tuple[str, ...] = (
     "generation",
@@ -87,8 +88,6 @@ def read_history(path: str | os.PathLike[str]) -> History:
             column); a ValueError too.
         FileNotFoundError: if the file does not exist.
     """
-    from mbeann_jax.formats.files import read_csv
-
     path = Path(path)
     header, rows = read_csv(path)  # a last row cut off mid-write is dropped, with a warning
     if not header:
@@ -115,8 +114,6 @@ def _cell(path: Path, row: int, name: str, cell: str) -> int | float:
     try:
         return int(float(cell)) if whole else float(cell)
     except (ValueError, OverflowError):
-        from mbeann_jax.formats.files import FileError
-
         kind = "an integer" if whole else "a number"
         raise FileError(
             path, f"row {row} (after the header), column {name!r}: {cell!r} is not {kind}"
@@ -380,8 +377,6 @@ def load_config(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
     Returns:
         The configuration dict.
     """
-    from mbeann_jax.formats.files import read_json
-
     p = Path(run_dir) / "config.json"
     if not p.exists():
         return {}

@@ -64,7 +64,7 @@ def initialize_from_env(
         pid = _env_int(ENV_PROCESS_ID, env)
         if not 0 <= pid < num:
             raise ValueError(f"{ENV_PROCESS_ID}={pid} must be in [0, {num})")
-        import jax
+        import jax  # this module is imported before JAX may be: the launcher reads it first
 
         jax.distributed.initialize(
             coordinator_address=env[ENV_COORDINATOR], num_processes=num, process_id=pid

@@ -20,7 +20,7 @@ import numpy as np
 
 from mbeann_jax.algorithms.algorithm import check_trials_seed
 from mbeann_jax.formats import checkpoint as ckpt
-from mbeann_jax.formats.files import holds_no_generation
+from mbeann_jax.formats.files import FileError, holds_no_generation, read_json
 from mbeann_jax.formats.history_io import run_difference
 from mbeann_jax.runs.algorithm_run import ES_NAME
 from mbeann_jax.runs.deadline import Deadline
@@ -36,6 +36,7 @@ from mbeann_jax.runs.run_dir import (
 )
 from mbeann_jax.runs.run_dir import run_status as run_dir_status
 from mbeann_jax.settings import es_config, presets
+from mbeann_jax.settings.config import ALGORITHMS
 
 __all__ = ["STATUS_COMPLETE", "STATUS_NEW", "STATUS_PARTIAL", "experiment", "run_status"]
 
@@ -83,8 +84,6 @@ def parse_algorithms(algorithms: str | Sequence[str] | None) -> list[str]:
     Raises:
         ValueError: for an unknown or repeated name, or an empty list.
     """
-    from mbeann_jax.settings.config import ALGORITHMS
-
     known = (*ALGORITHMS, ES_NAME)
     if algorithms is None:
         return list(ALGORITHMS)
@@ -409,8 +408,6 @@ def _check_record(root: Path, task: str) -> None:
     of another task, is an error naming it (never overwritten unread), unless none of the
     experiment's runs completed a generation (an experiment that failed before its first one
     is the new one's to replace)."""
-    from mbeann_jax.formats.files import FileError, holds_no_generation, read_json
-
     path = root / "experiment.json"
     if not path.exists():
         return

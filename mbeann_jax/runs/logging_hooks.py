@@ -61,7 +61,7 @@ class TensorBoardCallback:
         self, logdir: str | os.PathLike[str], scalars: tuple[str, ...] | list[str] = SCALARS
     ) -> None:
         try:
-            from tensorboardX import SummaryWriter
+            from tensorboardX import SummaryWriter  # optional: only for a writer
         except ImportError as e:  # pragma: no cover - tensorboardX comes with brax
             raise ImportError(
                 "TensorBoardCallback needs tensorboardX: pip install tensorboardX "

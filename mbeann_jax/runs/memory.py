@@ -51,13 +51,13 @@ def task_sizes(task: str, env_options: dict[str, Any]) -> tuple[int, int]:
     The Gymnasium tasks (from their rules) and a ``FitnessProblem`` (its sizes); any other
     env gives ``(1, 1)``, the smallest network, so the estimate stays a lower bound.
     """
-    from mbeann_jax.envs import tasks
+    from mbeann_jax.envs import tasks  # the tasks' rules: only for a task's sizes
 
     if task in tasks.TASK_NAMES:
         known = tasks.task_options(task)
         rules = tasks.TaskRules(task, **{k: v for k, v in env_options.items() if k in known})
         return rules.observation_size, rules.spec.action_size
-    from mbeann_jax.problems import FitnessProblem, load
+    from mbeann_jax.problems import FitnessProblem, load  # loads the user's task module
 
     try:
         obj = load(task)
