@@ -8,7 +8,6 @@ Mann-Whitney U tables, and ``report.json``; optionally replays of the champions 
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import json
 import logging
@@ -22,7 +21,20 @@ import numpy as np
 
 from mbeann_jax.analysis import plot
 from mbeann_jax.analysis.replay import replay_best_champion, replay_trial_champions
-from mbeann_jax.analysis.stats import ComparisonTable, pairwise_mann_whitney
+from mbeann_jax.analysis.report_rows import (
+    blank_line_after,
+    cost_rows,
+    final_links,
+    nonfinite_trials,
+    pairwise_table,
+    replay_rows,
+    run_cost,
+    run_warnings,
+    summary_rows,
+    trial_replay_rows,
+    unreplayed_trials,
+)
+from mbeann_jax.analysis.stats import ComparisonTable
 from mbeann_jax.formats.history_io import RunData, load_run
 from mbeann_jax.settings.config import PAPER_TASKS
 
@@ -68,78 +80,6 @@ class Report:
     final_links: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
     trial_replays: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
     trial_replay_tables: dict[str, ComparisonTable | None] = dataclasses.field(default_factory=dict)
-
-
-def unreplayed_trials(
-    algorithm: str, runs: Sequence[RunData], replayed: Sequence[dict[str, Any]]
-) -> list[str]:
-    """Name the trials of some pooled runs that ``replay.replay_trial_champions`` left out.
-
-    A trial without a best-champion file (a run stopped before its first generation was
-    written, or a record copied without its ``champions/``) has no re-evaluated return, so the
-    re-evaluation covers fewer trials than the fitness table; the report says which.
-
-    Args:
-        algorithm: the algorithm's name, for the message.
-        runs: the pooled runs of one algorithm on one task.
-        replayed: what ``replay_trial_champions(runs, ...)`` returned.
-
-    Returns:
-        One warning per run that has trials without a champion file (none when all have one).
-    """
-    done = {(str(r["run"]), int(r["trial"])) for r in replayed}
-    notes = []
-    for run in runs:
-        left = [t for t in run.trials.tolist() if (str(run.path), int(t)) not in done]
-        if left:
-            shown = ", ".join(str(t) for t in left)
-            notes.append(
-                f"{plot.label_of(algorithm)}: trial(s) {shown} of `{run.path}` have no "
-                f"best-champion file, so the re-evaluation leaves them out "
-                f"({run.trials.size - len(left)} of {run.trials.size} trials of that run)."
-            )
-    return notes
-
-
-def _replay_rows(replays: dict[str, dict[str, Any]], episodes: int) -> list[str]:
-    rows = [
-        f"Best-ever champion of each algorithm replayed in `gymnasium.make` ({episodes} "
-        f"episodes, reset seeds 0-{episodes - 1}):",
-        "",
-        "| algorithm | run | trial | generation | fitness during evolution | Gymnasium mean "
-        "| std |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
-    ]
-    for alg, r in replays.items():  # the run tells pooled runs' trial numbers apart
-        fitness = "-" if r["fitness"] is None else f"{r['fitness']:.1f}"
-        rows.append(
-            f"| {plot.label_of(alg)} | `{r['run']}` | {r['trial']} | {r['generation']} "
-            f"| {fitness} | {r['gym_mean']:.1f} | {r['gym_std']:.1f} |"
-        )
-    return rows + [""]
-
-
-def _trial_replay_rows(
-    means: dict[str, np.ndarray], episodes: int, table: ComparisonTable | None
-) -> list[str]:
-    rows = [
-        f"Every trial's best-ever champion replayed in `gymnasium.make` ({episodes} episodes "
-        f"each, reset seeds 0-{episodes - 1}); one value per trial, its mean return (fitness "
-        "is one episode, so this is the measure a lucky reset cannot inflate):",
-        "",
-    ]
-    if not means:
-        return rows + ["No trial has a champion file yet.", ""]
-    rows += _summary_rows(means) + [""]
-    if table is None:
-        return rows + ["Only one algorithm: no pairwise test.", ""]
-    return rows + ["The same tests on these means:", "", table.to_markdown()]
-
-
-def _blank_line_after(md: list[str]) -> list[str]:
-    """The blank line that separates the next markdown block from ``md``'s last one, unless
-    that block already ends with one (an empty line, or a test table ending in a newline)."""
-    return [] if md[-1] == "" or md[-1].endswith("\n") else [""]
 
 
 def task_slug(task: str) -> str:
@@ -188,203 +128,6 @@ def find_run_dirs(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
     return out
 
 
-def _summary_rows(final: dict[str, np.ndarray]) -> list[str]:
-    lines = [
-        "| algorithm | trials | mean | std | median | min | max |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
-    ]
-    for alg, v in final.items():
-        if v.size == 0:  # no trial with a finite value (see nonfinite_trials)
-            lines.append(f"| {plot.label_of(alg)} | 0 | - | - | - | - | - |")
-            continue
-        lines.append(
-            f"| {plot.label_of(alg)} | {v.size} | {np.mean(v):.2f} | {np.std(v):.2f} | "
-            f"{np.median(v):.2f} | {np.min(v):.2f} | {np.max(v):.2f} |"
-        )
-    return lines
-
-
-def nonfinite_trials(algorithm: str, runs: Sequence[RunData]) -> list[str]:
-    """Name the trials that never had a finite fitness (every episode NaN or infinite).
-
-    A non-finite fitness counts as ``-inf``, so such a trial has no best fitness, no
-    best-champion file and no value in the fitness figures, summaries or tests: the report
-    leaves it out and says so (in ``report.md``, ``report.json``'s ``warnings`` and a warning
-    on the ``mbeann_jax.analysis`` logger).
-
-    Args:
-        algorithm: the algorithm's name, for the message.
-        runs: the pooled runs of one algorithm on one task.
-
-    Returns:
-        One sentence per run with such trials (none when every trial had a finite fitness).
-    """
-    notes = []
-    for run in runs:
-        best, trial = run.history["best"], run.history["trial"]
-        left = [int(t) for t in run.trials.tolist() if not np.isfinite(best[trial == t]).any()]
-        if not left:
-            continue
-        episodes = ""
-        if "n_diverged" in run.history:
-            counts = run.history["n_diverged"][np.isin(trial, left)]
-            episodes = f", {int(np.nansum(counts)):,} episodes"
-        notes.append(
-            f"{plot.label_of(algorithm)}: trial(s) {', '.join(map(str, left))} of `{run.path}` "
-            f"never had a finite fitness (every evaluation NaN or infinite{episodes}; a "
-            "non-finite fitness counts as -inf), so they have no best fitness and are left out "
-            f"of the fitness figures, summaries and tests ({len(left)} of {run.trials.size} "
-            "trials of that run)."
-        )
-    return notes
-
-
-def _pairwise_table(samples: dict[str, np.ndarray], alpha: float) -> ComparisonTable | None:
-    """The Mann-Whitney tests between every pair of ``samples`` (algorithm -> one value per
-    trial), labelled by display name; None with fewer than two algorithms that have a value
-    (an algorithm none of whose trials had a finite fitness is left out)."""
-    samples = {a: v for a, v in samples.items() if np.asarray(v).size}
-    if len(samples) < 2:
-        return None
-    return pairwise_mann_whitney({plot.label_of(a): v for a, v in samples.items()}, alpha=alpha)
-
-
-def _final_links(groups: Any, runs: dict[str, list[RunData]]) -> dict[str, np.ndarray]:
-    """Links of each trial's final best individual, per algorithm; empty when a history
-    lacks the ``best_links`` column (then no link test is made)."""
-    if not all("best_links" in r.history for rs in runs.values() for r in rs):
-        return {}
-    return plot.final_samples(groups, "best_links")
-
-
-# Settings that do not change a run's results: how often it checkpoints, and how many native
-# threads it steps on (bit-identical for any count: tests/test_native.py).
-_BOOKKEEPING = {
-    "checkpoint_every",
-    "keep_checkpoints",
-    "save_generation_champions",
-    "chunk_steps",
-    "threads",
-}
-
-
-def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
-    """Notes about runs that should not be compared or pooled as they are.
-
-    Args:
-        algorithm: the algorithm's name (for the messages).
-        runs: the runs of that algorithm on one task.
-
-    Returns:
-        One sentence per problem: a run that has not reached its configured number of
-        generations, pooled runs whose settings differ (bookkeeping settings such as the
-        checkpoint interval or the thread count are ignored), or pooled runs that share trial
-        seeds (those trials repeat each other, so pooling them would count one sample twice).
-    """
-    notes = []
-    for r in runs:
-        cfg = r.config.get("config", r.config)
-        want = cfg.get("generations")
-        last = r.history["generation"].max() + 1 if r.history["generation"].size else 0
-        if isinstance(want, int) and last < want:
-            notes.append(
-                f"{plot.label_of(algorithm)}: `{r.path}` is incomplete ({last} of {want} "
-                "generations); its final values are those of its last generation."
-            )
-    if len(runs) > 1:
-        cfgs = [r.config.get("config", r.config) for r in runs]
-        keys = sorted(set().union(*cfgs) - _BOOKKEEPING)
-        differ = [k for k in keys if any(c.get(k) != cfgs[0].get(k) for c in cfgs[1:])]
-        if differ:
-            notes.append(
-                f"{plot.label_of(algorithm)}: the pooled runs differ in {', '.join(differ)}."
-            )
-        shared = _shared_seeds(runs)
-        if shared:
-            notes.append(
-                f"{plot.label_of(algorithm)}: the pooled runs share trial seeds "
-                f"{_seed_list(shared)}, so those trials are repeats, not independent samples "
-                "(trial k has seed `seed + k`: a run adding trials to an N-trial run of seed S "
-                "needs --seed S+N)."
-            )
-    return notes
-
-
-def run_cost(run: RunData) -> dict[str, Any]:
-    """What a run's evaluations cost, from its ``history.csv``.
-
-    Args:
-        run: the loaded run directory.
-
-    Returns:
-        ``{"run", "env_steps_taken", "env_steps_executed", "executed_over_taken",
-        "eval_seconds"}``: the sums of ``env_steps`` and ``env_steps_executed`` over the rows,
-        executed / taken over the rows that have both (an older history has no
-        ``env_steps_executed``: None, or the rows from a resume on), and the sum of
-        ``time_eval`` over the generations (the value of a generation's evaluator call,
-        repeated on each trial's row, is counted once; runs evaluated together share it).
-        None where the history lacks the column.
-    """
-    h = run.history
-    taken = h.get("env_steps")
-    executed = h.get("env_steps_executed")
-    out: dict[str, Any] = {"run": str(run.path)}
-    out["env_steps_taken"] = None if taken is None else int(np.nansum(taken))
-    ratio = total = None
-    if taken is not None and executed is not None:
-        both = np.isfinite(taken) & np.isfinite(executed)
-        if both.any():
-            total = int(executed[both].sum())
-            took = float(taken[both].sum())
-            ratio = total / took if took > 0 else None
-    out["env_steps_executed"], out["executed_over_taken"] = total, ratio
-    seconds = None
-    if "time_eval" in h:
-        per_gen = [h["time_eval"][h["generation"] == g] for g in np.unique(h["generation"])]
-        finite = [v[np.isfinite(v)] for v in per_gen]
-        seconds = float(sum(v.max() for v in finite if v.size))
-    out["eval_seconds"] = seconds
-    return out
-
-
-def _cost_rows(costs: dict[str, list[dict[str, Any]]]) -> list[str]:
-    """The markdown table of :func:`run_cost` per run."""
-
-    def cell(v: Any, fmt: str) -> str:
-        return "-" if v is None else format(v, fmt)
-
-    rows = [
-        "Cost per run (env steps: taken by the episodes, executed by the device):",
-        "",
-        "| algorithm | run directory | env steps taken | env steps executed | executed / taken "
-        "| evaluation s |",
-        "| --- | --- | ---: | ---: | ---: | ---: |",
-    ]
-    for alg, cs in costs.items():
-        for c in cs:
-            rows.append(
-                f"| {plot.label_of(alg)} | `{c['run']}` | {cell(c['env_steps_taken'], ',')} "
-                f"| {cell(c['env_steps_executed'], ',')} "
-                f"| {cell(c['executed_over_taken'], '.3f')} | {cell(c['eval_seconds'], '.1f')} |"
-            )
-    return rows
-
-
-def _shared_seeds(runs: Sequence[RunData]) -> list[int]:
-    """Trial seeds that occur in more than one of ``runs`` (sorted)."""
-    runs_with = collections.Counter(
-        int(s) for r in runs if "seed" in r.history for s in np.unique(r.history["seed"])
-    )
-    return sorted(s for s, n in runs_with.items() if n > 1)
-
-
-def _seed_list(seeds: Sequence[int], limit: int = 8) -> str:
-    """``0, 1, 2`` or ``0, 1, ..., 9 (10 seeds)`` for a long list."""
-    if len(seeds) <= limit:
-        return ", ".join(map(str, seeds))
-    return f"{', '.join(map(str, seeds[: limit - 1]))}, ..., {seeds[-1]} ({len(seeds)} seeds)"
-
-
 def report(
     run_dirs: Sequence[str | os.PathLike[str]] | str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
@@ -415,8 +158,6 @@ def report(
         ValueError: if a run's history is empty, or ``gymnasium_episodes`` or
             ``trial_episodes`` is not an integer >= 0.
     """
-    import matplotlib.pyplot as plt  # slow to import: only when figures are drawn
-
     for name, value in (
         ("gymnasium_episodes", gymnasium_episodes),
         ("trial_episodes", trial_episodes),
@@ -437,151 +178,21 @@ def report(
             raise ValueError(f"{d}/history.csv has no rows yet")
         by_task.setdefault(run.task, {}).setdefault(run.algorithm, []).append(run)
 
-    figures: dict[str, dict[str, Path]] = {}
-    tables: dict[str, ComparisonTable | None] = {}
-    link_tables: dict[str, ComparisonTable | None] = {}
-    final_links: dict[str, dict[str, np.ndarray]] = {}
-    finals: dict[str, dict[str, np.ndarray]] = {}
-    runs_used: dict[str, dict[str, list[Path]]] = {}
-    replays: dict[str, dict[str, dict[str, Any]]] = {}
-    trial_replays: dict[str, dict[str, np.ndarray]] = {}
-    trial_replay_tables: dict[str, ComparisonTable | None] = {}
-    md = ["# Results", ""]
-    js: dict[str, Any] = {"alpha": alpha, "tasks": {}}
-    for task in sorted(by_task):
-        groups = plot.group_runs({a: list(rs) for a, rs in by_task[task].items()})
-        slug = task_slug(task)
-        figs: dict[str, Path] = {}
-
-        fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        plot.plot_fitness(groups, ax=ax, title=f"{task}: best fitness")
-        figs["fitness"] = plot.save_figure(fig, out / f"{slug}_fitness.png", dpi=dpi)
-
-        fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.2))
-        plot.plot_topology(groups, "best_hidden", ax=axes[0], title=f"{task}: hidden nodes")
-        plot.plot_topology(groups, "best_links", ax=axes[1], title=f"{task}: links")
-        fig.tight_layout()
-        figs["topology"] = plot.save_figure(fig, out / f"{slug}_topology.png", dpi=dpi)
-
-        fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        plot.plot_final(groups, ax=ax, title=f"{task}: final best fitness per trial")
-        figs["final"] = plot.save_figure(fig, out / f"{slug}_final.png", dpi=dpi)
-
-        if all("env_steps" in r.history for rs in by_task[task].values() for r in rs):
-            fig, ax = plt.subplots(figsize=(6.4, 4.2))
-            title = f"{task}: best fitness by env steps"
-            plot.plot_fitness_by_env_steps(groups, ax=ax, title=title)
-            figs["steps"] = plot.save_figure(fig, out / f"{slug}_steps.png", dpi=dpi)
-        figures[task] = figs
-
-        final = plot.final_samples(groups)
-        finals[task] = final
-        table = tables[task] = _pairwise_table(final, alpha)
-        runs_used[task] = {a: [r.path for r in rs] for a, rs in by_task[task].items()}
-
-        md += [f"## {task}", ""]
-        md += [
-            "| algorithm | run directories | trials | generations |",
-            "| --- | --- | ---: | ---: |",
-        ]
-        for alg in groups:
-            rs = by_task[task][alg]
-            n_trials = sum(int(r.trials.size) for r in rs)
-            # Pooled runs that ran for different lengths (one still in progress) show a range.
-            lengths = [int(r.generations.max()) + 1 for r in rs]
-            n_gen = (
-                f"{min(lengths)}"
-                if min(lengths) == max(lengths)
-                else f"{min(lengths)}-{max(lengths)}"
-            )
-            paths = ", ".join(f"`{r.path}`" for r in rs)
-            md.append(f"| {plot.label_of(alg)} | {paths} | {n_trials} | {n_gen} |")
-        notes = [n for alg in groups for n in run_warnings(alg, by_task[task][alg])]
-        unusable = [n for alg in groups for n in nonfinite_trials(alg, by_task[task][alg])]
-        for n in unusable:
-            LOGGER.warning("%s: %s", task, n.replace("`", ""))
-        notes += unusable
-        if notes:
-            md += [""] + [f"> **Warning:** {n}" for n in notes]
-        costs = {a: [run_cost(r) for r in by_task[task][a]] for a in groups}
-        md += [""] + _cost_rows(costs)
-        md += ["", "Final best fitness (best of the final generation, one value per trial):", ""]
-        md += _summary_rows(final)
-        md += [""]
-        for key, caption in (
-            ("fitness", "best fitness per generation (mean and std over trials)"),
-            ("topology", "topology size of the best individual per generation"),
-            ("final", "final best fitness of each trial"),
-            ("steps", "best fitness so far against the environment steps spent"),
-        ):
-            if key not in figs:
-                continue
-            md.append(f"![{task}: {caption}]({figs[key].name})")
-            md.append("")
-        if table is None and len(groups) > 1:
-            md += ["Fewer than two algorithms with a finite fitness: no pairwise test.", ""]
-        elif table is None:
-            md += ["Only one algorithm: no pairwise test.", ""]
-        else:
-            md.append(table.to_markdown())
-        links = _final_links(groups, by_task[task])
-        link_table = _pairwise_table(links, alpha)
-        final_links[task], link_tables[task] = links, link_table
-        if link_table is not None:
-            md += ["Links of the final best individual (one value per trial):", ""]
-            md += _summary_rows(links) + ["", "The same tests on the links:", ""]
-            md.append(link_table.to_markdown())
-        if gymnasium_episodes and task in PAPER_TASKS:
-            played = {a: replay_best_champion(by_task[task][a], gymnasium_episodes) for a in groups}
-            replays[task] = {a: r for a, r in played.items() if r is not None}
-            md += _blank_line_after(md) + _replay_rows(replays[task], gymnasium_episodes)
-        elif gymnasium_episodes:
-            md += ["", f"{task} has no Gymnasium counterpart: no replay.", ""]
-        per_trial: dict[str, list[dict[str, Any]]] = {}
-        trial_table: ComparisonTable | None = None
-        if trial_episodes and task in PAPER_TASKS:
-            per_trial = {
-                a: replay_trial_champions(
-                    by_task[task][a],
-                    trial_episodes,
-                    progress=f"{task} {plot.label_of(a)}" if progress else None,
-                )
-                for a in groups
-            }
-            means = {a: np.array([r["gym_mean"] for r in rs]) for a, rs in per_trial.items() if rs}
-            trial_replays[task] = means
-            trial_table = trial_replay_tables[task] = _pairwise_table(means, alpha)
-            md += _blank_line_after(md) + _trial_replay_rows(means, trial_episodes, trial_table)
-            missing = [
-                n for a in groups for n in unreplayed_trials(a, by_task[task][a], per_trial[a])
-            ]
-            if missing:
-                md += [f"> **Warning:** {n}" for n in missing] + [""]
-                notes += missing
-            if means:
-                fig = plot.plot_reevaluation(per_trial, trial_episodes, title=task)
-                figs["reevaluation"] = plot.save_figure(
-                    fig, out / f"{slug}_reevaluation.png", dpi=dpi
-                )
-                caption = "each trial's champion, fitness against its mean return"
-                md += _blank_line_after(md)
-                md += [f"![{task}: {caption}]({figs['reevaluation'].name})", ""]
-        elif trial_episodes:
-            md += ["", f"{task} has no Gymnasium counterpart: no trial replays.", ""]
-        js["tasks"][task] = {
-            "runs": {a: [str(p) for p in ps] for a, ps in runs_used[task].items()},
-            "final_best": {a: v.tolist() for a, v in final.items()},
-            "figures": {k: p.name for k, p in figs.items()},
-            "tests": table.as_dicts() if table is not None else [],
-            "n_pairs": table.n_pairs if table is not None else 0,
-            "warnings": notes,
-            "cost": costs,
-            "final_links": {a: v.tolist() for a, v in links.items()},
-            "link_tests": link_table.as_dicts() if link_table is not None else [],
-            "gymnasium_replays": replays.get(task, {}),
-            "trial_replays": per_trial,
-            "trial_replay_tests": trial_table.as_dicts() if trial_table is not None else [],
-        }
+    options = _Options(out, alpha, dpi, gymnasium_episodes, trial_episodes, progress)
+    results = {task: _report_task(task, by_task[task], options) for task in sorted(by_task)}
+    md = ["# Results", ""] + [line for r in results.values() for line in r.md]
+    js: dict[str, Any] = {"alpha": alpha, "tasks": {t: r.js for t, r in results.items()}}
+    figures = {t: r.figures for t, r in results.items()}
+    tables = {t: r.table for t, r in results.items()}
+    finals = {t: r.final for t, r in results.items()}
+    runs_used = {t: {a: [x.path for x in rs] for a, rs in by_task[t].items()} for t in by_task}
+    replays = {t: r.replays for t, r in results.items() if r.replays is not None}
+    link_tables = {t: r.link_table for t, r in results.items()}
+    final_links = {t: r.links for t, r in results.items()}
+    trial_replays = {t: r.trial_means for t, r in results.items() if r.trial_means is not None}
+    trial_replay_tables = {
+        t: r.trial_table for t, r in results.items() if r.trial_means is not None
+    }
 
     md_path = out / "report.md"
     md_path.write_text("\n".join(md).rstrip() + "\n")
@@ -601,3 +212,180 @@ def report(
         trial_replays=trial_replays,
         trial_replay_tables=trial_replay_tables,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class _Options:
+    """What :func:`report` was asked for, as every task's section needs it."""
+
+    out: Path
+    alpha: float
+    dpi: int
+    gymnasium_episodes: int
+    trial_episodes: int
+    progress: bool
+
+
+@dataclasses.dataclass
+class _TaskResult:
+    """One task's part of the report: its markdown lines, JSON and numbers."""
+
+    md: list[str]
+    js: dict[str, Any]
+    figures: dict[str, Path]
+    table: ComparisonTable | None
+    final: dict[str, np.ndarray]
+    links: dict[str, np.ndarray]
+    link_table: ComparisonTable | None
+    replays: dict[str, dict[str, Any]] | None = None
+    trial_means: dict[str, np.ndarray] | None = None
+    trial_table: ComparisonTable | None = None
+
+
+def _figures(task: str, groups: Any, runs: dict[str, list[RunData]], o: _Options) -> dict:
+    """Draw a task's fitness, topology, final and (with env steps) steps figures."""
+    import matplotlib.pyplot as plt  # slow to import: only when figures are drawn
+
+    slug, figs = task_slug(task), {}
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    plot.plot_fitness(groups, ax=ax, title=f"{task}: best fitness")
+    figs["fitness"] = plot.save_figure(fig, o.out / f"{slug}_fitness.png", dpi=o.dpi)
+    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.2))
+    plot.plot_topology(groups, "best_hidden", ax=axes[0], title=f"{task}: hidden nodes")
+    plot.plot_topology(groups, "best_links", ax=axes[1], title=f"{task}: links")
+    fig.tight_layout()
+    figs["topology"] = plot.save_figure(fig, o.out / f"{slug}_topology.png", dpi=o.dpi)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    plot.plot_final(groups, ax=ax, title=f"{task}: final best fitness per trial")
+    figs["final"] = plot.save_figure(fig, o.out / f"{slug}_final.png", dpi=o.dpi)
+    if all("env_steps" in r.history for rs in runs.values() for r in rs):
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        title = f"{task}: best fitness by env steps"
+        plot.plot_fitness_by_env_steps(groups, ax=ax, title=title)
+        figs["steps"] = plot.save_figure(fig, o.out / f"{slug}_steps.png", dpi=o.dpi)
+    return figs
+
+
+def _runs_rows(groups: Any, runs: dict[str, list[RunData]]) -> list[str]:
+    """The markdown table of a task's runs: directories, trials and generations."""
+    md = [
+        "| algorithm | run directories | trials | generations |",
+        "| --- | --- | ---: | ---: |",
+    ]
+    for alg in groups:
+        rs = runs[alg]
+        n_trials = sum(int(r.trials.size) for r in rs)
+        # Pooled runs that ran for different lengths (one still in progress) show a range.
+        lengths = [int(r.generations.max()) + 1 for r in rs]
+        low, high = min(lengths), max(lengths)
+        n_gen = f"{low}" if low == high else f"{low}-{high}"
+        paths = ", ".join(f"`{r.path}`" for r in rs)
+        md.append(f"| {plot.label_of(alg)} | {paths} | {n_trials} | {n_gen} |")
+    return md
+
+
+_CAPTIONS = (
+    ("fitness", "best fitness per generation (mean and std over trials)"),
+    ("topology", "topology size of the best individual per generation"),
+    ("final", "final best fitness of each trial"),
+    ("steps", "best fitness so far against the environment steps spent"),
+)
+
+
+def _report_task(task: str, runs: dict[str, list[RunData]], o: _Options) -> _TaskResult:
+    """One task's figures, tables, replays and markdown (see :func:`report`)."""
+    groups = plot.group_runs({a: list(rs) for a, rs in runs.items()})
+    figs = _figures(task, groups, runs, o)
+    final = plot.final_samples(groups)
+    table = pairwise_table(final, o.alpha)
+    md = [f"## {task}", "", *_runs_rows(groups, runs)]
+    notes = [n for alg in groups for n in run_warnings(alg, runs[alg])]
+    unusable = [n for alg in groups for n in nonfinite_trials(alg, runs[alg])]
+    for n in unusable:
+        LOGGER.warning("%s: %s", task, n.replace("`", ""))
+    notes += unusable
+    if notes:
+        md += [""] + [f"> **Warning:** {n}" for n in notes]
+    costs = {a: [run_cost(r) for r in runs[a]] for a in groups}
+    md += [""] + cost_rows(costs)
+    md += ["", "Final best fitness (best of the final generation, one value per trial):", ""]
+    md += summary_rows(final) + [""]
+    for key, caption in _CAPTIONS:
+        if key in figs:
+            md += [f"![{task}: {caption}]({figs[key].name})", ""]
+    if table is None and len(groups) > 1:
+        md += ["Fewer than two algorithms with a finite fitness: no pairwise test.", ""]
+    elif table is None:
+        md += ["Only one algorithm: no pairwise test.", ""]
+    else:
+        md.append(table.to_markdown())
+    links = final_links(groups, runs)
+    link_table = pairwise_table(links, o.alpha)
+    if link_table is not None:
+        md += ["Links of the final best individual (one value per trial):", ""]
+        md += summary_rows(links) + ["", "The same tests on the links:", ""]
+        md.append(link_table.to_markdown())
+    result = _TaskResult(md, {}, figs, table, final, links, link_table)
+    _replays(task, groups, runs, o, result, notes)
+    result.js = {
+        "runs": {a: [str(r.path) for r in rs] for a, rs in runs.items()},
+        "final_best": {a: v.tolist() for a, v in final.items()},
+        "figures": {k: p.name for k, p in figs.items()},
+        "tests": table.as_dicts() if table is not None else [],
+        "n_pairs": table.n_pairs if table is not None else 0,
+        "warnings": notes,
+        "cost": costs,
+        "final_links": {a: v.tolist() for a, v in links.items()},
+        "link_tests": link_table.as_dicts() if link_table is not None else [],
+        "gymnasium_replays": result.replays or {},
+        "trial_replays": result.js.get("trial_replays", {}),
+        "trial_replay_tests": (
+            result.trial_table.as_dicts() if result.trial_table is not None else []
+        ),
+    }
+    return result
+
+
+def _replays(
+    task: str,
+    groups: Any,
+    runs: dict[str, list[RunData]],
+    o: _Options,
+    result: _TaskResult,
+    notes: list[str],
+) -> None:
+    """The Gymnasium replays of a task's champions, added to ``result`` (and its warnings to
+    ``notes``)."""
+    md = result.md
+    if o.gymnasium_episodes and task in PAPER_TASKS:
+        played = {a: replay_best_champion(runs[a], o.gymnasium_episodes) for a in groups}
+        result.replays = {a: r for a, r in played.items() if r is not None}
+        md += blank_line_after(md) + replay_rows(result.replays, o.gymnasium_episodes)
+    elif o.gymnasium_episodes:
+        md += ["", f"{task} has no Gymnasium counterpart: no replay.", ""]
+    if not o.trial_episodes:
+        return
+    if task not in PAPER_TASKS:
+        md += ["", f"{task} has no Gymnasium counterpart: no trial replays.", ""]
+        return
+    per_trial = {
+        a: replay_trial_champions(
+            runs[a], o.trial_episodes, progress=f"{task} {plot.label_of(a)}" if o.progress else None
+        )
+        for a in groups
+    }
+    means = {a: np.array([r["gym_mean"] for r in rs]) for a, rs in per_trial.items() if rs}
+    result.trial_means, result.js["trial_replays"] = means, per_trial
+    result.trial_table = pairwise_table(means, o.alpha)
+    md += blank_line_after(md) + trial_replay_rows(means, o.trial_episodes, result.trial_table)
+    missing = [n for a in groups for n in unreplayed_trials(a, runs[a], per_trial[a])]
+    if missing:
+        md += [f"> **Warning:** {n}" for n in missing] + [""]
+        notes += missing
+    if means:
+        fig = plot.plot_reevaluation(per_trial, o.trial_episodes, title=task)
+        path = o.out / f"{task_slug(task)}_reevaluation.png"
+        result.figures["reevaluation"] = plot.save_figure(fig, path, dpi=o.dpi)
+        caption = "each trial's champion, fitness against its mean return"
+        md += blank_line_after(md)
+        md += [f"![{task}: {caption}]({result.figures['reevaluation'].name})", ""]
