@@ -268,7 +268,6 @@ def advance(
         unit="gen",
     )
     clock = Deadline(time_limit) if clock is None else clock
-    index = {id(r): i for i, r in enumerate(runs)}
     generations = 0
     try:
         while not all(r.done for r in runs):
@@ -278,27 +277,8 @@ def advance(
                 for r in runs:
                     r.checkpoint()
                 return "time_limit"
-            t0 = time.perf_counter()
-            advanced: list[tuple[Run, Any, list[dict[str, Any]]]] = []
-            for group in groups.values():
-                active = [r for r in group if not r.done]
-                if active:
-                    told, _, rows = step(active, active[0].evaluator)
-                    advanced += zip(active, told, rows, strict=True)
-            finite = [
-                x["best_ever"] for _, _, rr in advanced for x in rr if math.isfinite(x["best_ever"])
-            ]
-            best = max(finite, default=math.nan)
-            clock.generation_done(t0)
+            records = _generation(runs, groups, clock, bar)
             generations += 1
-            bar.set_postfix(best=f"{best:.2f}", s_per_gen=f"{clock.last_duration:.2f}")
-            bar.update(1)
-            records = [
-                dataclasses.replace(r.generation_record(t, rr), index=index[id(r)])
-                for r, t, rr in advanced
-            ]
-            for g in records:
-                _log_generation(g, clock.last_duration)
             if callback is not None and _stop_requested(callback, records):
                 for r in runs:
                     r.checkpoint()
@@ -314,6 +294,32 @@ def advance(
         raise
     finally:
         bar.close()
+
+
+def _generation(
+    runs: Sequence[Run], groups: dict[str, list[Run]], clock: Deadline, bar: Any
+) -> list[Generation]:
+    """One generation of every unfinished run, a :func:`step` per batch; the progress bar and
+    the log lines; the :class:`Generation` of each run that advanced."""
+    t0 = time.perf_counter()
+    advanced: list[tuple[Run, Any, list[dict[str, Any]]]] = []
+    for group in groups.values():
+        active = [r for r in group if not r.done]
+        if active:
+            told, _, rows = step(active, active[0].evaluator)
+            advanced += zip(active, told, rows, strict=True)
+    finite = [x["best_ever"] for _, _, rr in advanced for x in rr if math.isfinite(x["best_ever"])]
+    clock.generation_done(t0)
+    best = max(finite, default=math.nan)
+    bar.set_postfix(best=f"{best:.2f}", s_per_gen=f"{clock.last_duration:.2f}")
+    bar.update(1)
+    index = {id(r): i for i, r in enumerate(runs)}
+    records = [
+        dataclasses.replace(r.generation_record(t, rr), index=index[id(r)]) for r, t, rr in advanced
+    ]
+    for g in records:
+        _log_generation(g, clock.last_duration)
+    return records
 
 
 def _save_completed(runs: Sequence[Run], interrupt: KeyboardInterrupt) -> None:
