@@ -42,8 +42,13 @@ def _tensorboard(args: argparse.Namespace):
 def _cmd_run(args: argparse.Namespace) -> int:
     from mbeann_jax import presets  # lazily: the parser answers without loading JAX
     from mbeann_jax.runs.evolution import run
+    from mbeann_jax.settings import es_config
 
-    config = presets.for_task(args.task, args.algorithm, **_overrides(args))
+    if args.algorithm == es_config.ALGORITHM:  # the baseline, as an experiment sets it up
+        mbeann = presets.for_task(args.task, "in-mbeann", **_overrides(args))
+        config = es_config.from_mbeann_config(mbeann)
+    else:
+        config = presets.for_task(args.task, args.algorithm, **_overrides(args))
     out = args.out or f"runs/{args.task}-{args.algorithm}"
     files.check_output_dir(out, "run")
     with _tensorboard(args) as callback:

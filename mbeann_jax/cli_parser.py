@@ -15,6 +15,7 @@ from typing import Any
 
 from mbeann_jax import __version__
 from mbeann_jax.settings.config import ALGORITHMS, Config
+from mbeann_jax.settings.es_config import ALGORITHM as ES_ALGORITHM
 
 TASK_HELP = (
     "HalfCheetah-v5, Hopper-v5, Walker2d-v5, PointReach-v0, or module:attr of a brax env or a "
@@ -131,7 +132,13 @@ def _add_run(sub: Any) -> None:
     """The ``run`` sub-command's arguments."""
     p = sub.add_parser("run", help="start a run")
     p.add_argument("--task", required=True, help=TASK_HELP)
-    p.add_argument("--algorithm", required=True, choices=ALGORITHMS)
+    p.add_argument(
+        "--algorithm",
+        required=True,
+        choices=(*ALGORITHMS, ES_ALGORITHM),
+        help="an MBEANN variant, or openai-es: the baseline on the IN-MBEANN preset's task "
+        "settings (pairs = population / 2)",
+    )
     p.add_argument("--trials", type=int, default=1, help="independent trials (batched)")
     p.add_argument("--seed", type=int, default=0, help="run seed; trial k uses seed + k")
     p.add_argument("--out", default=None, help="run directory (default runs/<task>-<algorithm>)")

@@ -218,11 +218,20 @@ def test_halfcheetah_end_to_end_with_gymnasium_replay(tmp_path, capsys):
 
 def test_resume_evaluate_report_export_take_an_openai_es_run_directory(tmp_path, capsys):
     from mbeann_jax import run
+    from mbeann_jax.runs.run_dir import read_run
     from mbeann_jax.settings import es_config
 
     config = es_config.preset(
         "PointReach-v0", pairs=3, generations=3, episode_steps=20, chunk_steps=10
     )
+    started = tmp_path / "started"
+    argv = ["run", "--task", "PointReach-v0", "--algorithm", "openai-es", "--population", "6"]
+    argv += ["--generations", "3", "--episode-steps", "20", "--chunk-steps", "10"]
+    argv += ["--trials", "2", "--seed", "4", "--out", str(started), "--no-progress"]
+    assert cli.main(argv) == 0
+    spec = read_run(started)
+    assert (spec.algorithm, spec.trials, spec.seed) == ("openai-es", 2, 4)
+    assert spec.config.pairs == 3 and len(_rows(started / "history.csv")) == 6
     out = tmp_path / "openai-es"
     run(config.replace(checkpoint_every=2), 2, 4, out, progress=False, stop_after=2)
     assert len(_rows(out / "history.csv")) == 4
