@@ -323,7 +323,7 @@ def command_line_logging():
     """Inside the block, the library's log records are the command line's output on stderr.
 
     The ``mbeann_jax`` logger gets level INFO and a handler that passes the run loop's INFO
-    records (``mbeann_jax.runs``: the OpenAI-ES baseline's generation lines) and every WARNING
+    records (``mbeann_jax.runs``: a stop at a callback's request) and every WARNING
     or worse (a time limit's stop among them), written as plain lines (INFO) or as
     ``mbeann-jax: warning: ...``. Its records stop there: they do not reach the root logger,
     whose handler, when a library installed one (absl's ``logging.basicConfig()`` when orbax
