@@ -56,3 +56,19 @@ def test_format2_run_directory_resumes_to_the_uninterrupted_result(runs, name) -
     ]
     assert {k for r in rows for k in r} - {k for w in want["history"] for k in w} <= {"capacity"}
     assert _champions(out / name, sorted(want["champions"])) == want["champions"]
+
+
+def test_old_run_directories_report(runs, tmp_path) -> None:
+    """The run directories of 0.1.0 (format 1 and 2, MBEANN and OpenAI-ES) are reported as
+    they are, partial ones with a warning."""
+    from mbeann_jax.analysis.report import report
+
+    out, _ = runs
+    format1 = tmp_path / "format1"
+    shutil.copytree(FIXTURE.parent / "format1_experiment", format1)
+    rep = report([out, format1], tmp_path / "report")
+    assert set(rep.final) == {"PointReach-v0", "Hopper-v5"}
+    assert set(rep.final["PointReach-v0"]) == {"split-mbeann", "openai-es"}
+    assert set(rep.final["Hopper-v5"]) == {"mbeann", "split-mbeann", "openai-es"}
+    text = rep.markdown_path.read_text()
+    assert "openai-es" in text.lower() and "## PointReach-v0" in text
