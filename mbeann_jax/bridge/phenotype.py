@@ -1,59 +1,12 @@
 """The bridge between genomes and networks: ``transform`` (host) and ``forward`` (device).
 
 A genome is variable-size and lives on the host; a network is a padded dense tensor that the
-evaluators run. This module holds everything between the two and nothing else:
-
-* :func:`transform` (genomes -> :class:`Population`, numpy, on the host);
-* :func:`forward`, the one device network step (JAX, float32), the step the MJX rollout runs;
-* :class:`HostNetwork`, the one host network step (numpy, float64), that the native MuJoCo
-  backend, the replay of champions and the renderer run;
-* :data:`GAIN`, :func:`network_inputs` (observation -> input) and :func:`outputs_to_actions`
-  (output -> action), defined once for both.
-
-Slot layout of a compiled network with capacity ``N`` (``I`` inputs, ``O`` outputs)::
-
-    slot  0 .. I-1            input nodes, ids 0..I-1 (linear: value = the observation)
-    slot  I .. I+O-1          output nodes, ids I..I+O-1
-    slot  I+O .. I+O+H-1      hidden nodes in id order (H = that genome's n_hidden)
-    slot  I+O+H .. N-1        padding
-
-A genome's node ids are ``0..n_nodes-1`` in array order (inputs, outputs, hidden by
-creation), so the slot of a node is its id. ``weights[p, dst, src]`` is the weight of the link
-``src -> dst`` (0 where there is no link); ``bias[p, slot]`` is the node's bias (0 for inputs
-and padding). A padded slot has zero weights in and out, zero bias, ``hidden_mask`` False, and
-its state stays exactly 0, so it never influences anything. :func:`slot_node_ids` gives the
-slot -> node id map (-1 for padding) for decoding; :func:`node_slots` the id -> slot map.
-
-Capacities come from :data:`CAPACITY_BUCKETS` (multiples of 16, each <= 1.5x the previous):
-the padding waste in the O(N^2) weights stays <= 2.25x while a HalfCheetah run whose
-networks grow from 23 to ~100 nodes meets at most 5 capacities (32, 48, 64, 96, 128), i.e. at
-most 5 compilations of the rollout in a whole run. Beyond the last bucket, capacities are
-rounded up to a multiple of 1024.
-
-Network (one synchronous two-phase update per environment step, ``docs/algorithm.md``)::
-
-    v[:I]   = x                                          (1) inputs
-    v_hid   = sigmoid(g * (W[hid] @ v_prev - b[hid]))    (2) hidden from current inputs and
-                                                             previous hidden/output values
-    v_out   = sigmoid(g * (W[out] @ v_mid - b[out]))     (3) outputs from current inputs, new
-                                                             hidden and previous outputs
-
-with ``g = GAIN = 4.629740``. ``y = v_out`` lies in [0, 1]; actions are ``2 y - 1``
-(:func:`outputs_to_actions`). The network input is ``x = clip((obs - mean) / std, -c, c)``
-(:func:`network_inputs`; ``c = inf``: no clipping).
-
-Summation order. :func:`forward` accumulates each weighted sum in a fixed order
-(:func:`fixed_order_matvec`: blocks of 16 source slots, each summed in index order, then the
-blocks in order). Padded slots sit at the end and only add exact-zero blocks, so a network's
-outputs are bitwise the same at every capacity: a K-trial batch (possibly in a larger bucket)
-reproduces K single-trial runs exactly. :class:`HostNetwork` sums each node's links in
-source order, one network's sums never touching another's, so it too gives a network the same
-float64 values in any batch. The two agree to float32 rounding; the tasks are chaotic, so an
-episode is reproduced exactly only by the same implementation.
-
-Host cost: :func:`transform` is a handful of numpy calls over the concatenated genes of all
-genomes and one scatter ``W[g, dst, src] = w``; its time is dominated by writing the
-``P * N * N * 4`` bytes of the weights (221 MB for 6000 networks at N = 96).
+evaluators run. :func:`transform` compiles genomes into a :class:`Population` (numpy);
+:func:`forward` is the one device network step (JAX, float32, summed in an order padding
+cannot change) and :class:`HostNetwork` the one host step (numpy, float64); :data:`GAIN`,
+:func:`network_inputs` and :func:`outputs_to_actions` are shared by both. A node's slot in a
+compiled network is its id; the slot layout, the capacity buckets and the summation order are
+in ``docs/architecture.md`` ("bridge/phenotype"), the network update in ``docs/algorithm.md``.
 """
 
 from __future__ import annotations
@@ -80,14 +33,14 @@ def capacity_bucket(n_nodes: int) -> int:
     """The smallest capacity bucket holding ``n_nodes`` nodes.
 
     Args:
-      n_nodes: number of nodes (inputs + outputs + hidden) of the largest network.
+        n_nodes: number of nodes (inputs + outputs + hidden) of the largest network.
 
     Returns:
-      A capacity from :data:`CAPACITY_BUCKETS`, or a multiple of 1024 beyond it.
+        A capacity from :data:`CAPACITY_BUCKETS`, or a multiple of 1024 beyond it.
 
     Example:
-      >>> capacity_bucket(23), capacity_bucket(33), capacity_bucket(2000)
-      (32, 48, 2048)
+        >>> capacity_bucket(23), capacity_bucket(33), capacity_bucket(2000)
+        (32, 48, 2048)
     """
     n_nodes = int(n_nodes)
     if n_nodes < 1:
@@ -107,12 +60,12 @@ class Population:
     obtained with ``jax.vmap`` or :meth:`take`.
 
     Attributes:
-      weights: (B..., N, N) float32, ``weights[..., dst, src]``.
-      bias: (B..., N) float32, 0 for inputs and padding.
-      hidden_mask: (B..., N) bool, True on the hidden slots.
-      n_inputs: static, number of inputs ``I``.
-      n_outputs: static, number of outputs ``O``.
-      capacity: static, ``N``.
+        weights: (B..., N, N) float32, ``weights[..., dst, src]``.
+        bias: (B..., N) float32, 0 for inputs and padding.
+        hidden_mask: (B..., N) bool, True on the hidden slots.
+        n_inputs: static, number of inputs ``I``.
+        n_outputs: static, number of outputs ``O``.
+        capacity: static, ``N``.
     """
 
     weights: np.ndarray | jax.Array
@@ -131,10 +84,10 @@ class Population:
         """Reshape the batch dimensions, e.g. ``(K * P,) -> (K, P)``.
 
         Args:
-          *shape: the new batch shape (``-1`` allowed).
+            *shape: the new batch shape (``-1`` allowed).
 
         Returns:
-          A population with the same networks in row-major order.
+            A population with the same networks in row-major order.
         """
         n = self.capacity
         return dataclasses.replace(
@@ -148,10 +101,10 @@ class Population:
         """One network (or a sub-batch) by index over the batch dimensions.
 
         Args:
-          index: an index into the batch dimensions.
+            index: an index into the batch dimensions.
 
         Returns:
-          The indexed population.
+            The indexed population.
         """
         return dataclasses.replace(
             self,
@@ -171,21 +124,21 @@ def transform(genomes: Sequence[Genome], capacity: int | None = None) -> Populat
     result to the device (``jax.device_put``) or lets ``jit`` do it.
 
     Args:
-      genomes: the genomes, all with the same ``n_inputs`` and ``n_outputs``.
-      capacity: ``N``; None picks :func:`capacity_bucket` of the largest genome.
+        genomes: the genomes, all with the same ``n_inputs`` and ``n_outputs``.
+        capacity: ``N``; None picks :func:`capacity_bucket` of the largest genome.
 
     Returns:
-      A population with batch shape ``(len(genomes),)`` and numpy fields.
+        A population with batch shape ``(len(genomes),)`` and numpy fields.
 
     Raises:
-      ValueError: on an empty list, mixed input/output sizes, a genome (named by index) with
-        more nodes than ``capacity``, or a link to a node its genome does not have. Other
-        invariants are not re-checked here (see ``Genome.validate``).
+        ValueError: on an empty list, mixed input/output sizes, a genome (named by index) with
+          more nodes than ``capacity``, or a link to a node its genome does not have. Other
+          invariants are not re-checked here (see ``Genome.validate``).
 
     Example:
-      >>> pop = transform([Genome.initial(17, 6, np.random.default_rng(0))])
-      >>> pop.weights.shape
-      (1, 32, 32)
+        >>> pop = transform([Genome.initial(17, 6, np.random.default_rng(0))])
+        >>> pop.weights.shape
+        (1, 32, 32)
     """
     genomes = list(genomes)
     n_pop = len(genomes)
@@ -249,11 +202,11 @@ def slot_node_ids(genomes: Sequence[Genome], capacity: int) -> np.ndarray:
     """Slot -> node id maps of compiled genomes.
 
     Args:
-      genomes: the genomes, as passed to :func:`transform`.
-      capacity: the population's capacity ``N``.
+        genomes: the genomes, as passed to :func:`transform`.
+        capacity: the population's capacity ``N``.
 
     Returns:
-      (P, N) int64, the node id in each slot, -1 for padding.
+        (P, N) int64, the node id in each slot, -1 for padding.
     """
     out = np.full((len(genomes), int(capacity)), -1, np.int64)
     for i, g in enumerate(genomes):
@@ -267,10 +220,10 @@ def node_slots(genome: Genome) -> dict[int, int]:
     """Node id -> slot map of one genome (the same at every capacity).
 
     Args:
-      genome: the genome.
+        genome: the genome.
 
     Returns:
-      A dict from node id to slot index.
+        A dict from node id to slot index.
     """
     return {int(k): i for i, k in enumerate(genome.node_id.tolist())}
 
@@ -286,11 +239,11 @@ def pad_population(population: Population, capacity: int) -> Population:
     exactly what the originals do.
 
     Args:
-      population: a population with batch shape (B,).
-      capacity: the new capacity (>= the population's).
+        population: a population with batch shape (B,).
+        capacity: the new capacity (>= the population's).
 
     Returns:
-      The population itself when its capacity is ``capacity``, else a padded copy.
+        The population itself when its capacity is ``capacity``, else a padded copy.
     """
     n, m = int(population.capacity), int(capacity)
     if m == n:
@@ -308,10 +261,10 @@ def concatenate_populations(populations: Sequence[Population]) -> Population:
     """One population of all the given networks, in order, at the largest capacity.
 
     Args:
-      populations: populations of batch shape (B_i,) with one input and output size.
+        populations: populations of batch shape (B_i,) with one input and output size.
 
     Returns:
-      The concatenated population (numpy arrays; the only one itself when there is one).
+        The concatenated population (numpy arrays; the only one itself when there is one).
     """
     populations = list(populations)
     shapes = {(p.n_inputs, p.n_outputs) for p in populations}
@@ -333,10 +286,10 @@ def init_state(capacity: int) -> jax.Array:
     """The node state of one network at the start of an episode: all zeros.
 
     Args:
-      capacity: the network's capacity ``N``.
+        capacity: the network's capacity ``N``.
 
     Returns:
-      (N,) float32 zeros.
+        (N,) float32 zeros.
     """
     return jnp.zeros((int(capacity),), jnp.float32)
 
@@ -356,11 +309,11 @@ def fixed_order_matvec(w: jax.Array, v: jax.Array) -> jax.Array:
     depend on the padded size.)
 
     Args:
-      w: (R, N) weights ``w[dst, src]``.
-      v: (N,) source values.
+        w: (R, N) weights ``w[dst, src]``.
+        v: (N,) source values.
 
     Returns:
-      (R,) ``sum_j w[:, j] * v[j]``.
+        (R,) ``sum_j w[:, j] * v[j]``.
     """
     rows, n = w.shape
     pad = (-n) % FIXED_ORDER_BLOCK
@@ -386,16 +339,16 @@ def forward(net: Population, state: jax.Array, x: jax.Array) -> tuple[jax.Array,
     padding-invariant order of :func:`fixed_order_matvec`.
 
     Args:
-      net: a single network (no batch dimension): weights (N, N), bias (N,), hidden_mask (N,).
-      state: (N,) float32 node values after the previous step (0 at episode start).
-      x: (I,) float32 inputs (see :func:`network_inputs`).
+        net: a single network (no batch dimension): weights (N, N), bias (N,), hidden_mask (N,).
+        state: (N,) float32 node values after the previous step (0 at episode start).
+        x: (I,) float32 inputs (see :func:`network_inputs`).
 
     Returns:
-      ``(new_state, y)`` with ``new_state`` (N,) float32 and ``y`` (O,) output values in [0, 1].
+        ``(new_state, y)`` with ``new_state`` (N,) float32 and ``y`` (O,) output values in [0, 1].
 
     Example:
-      >>> net = transform([Genome.initial(3, 2, np.random.default_rng(0))]).take(0)
-      >>> state, y = forward(net, init_state(net.capacity), jnp.ones(3))
+        >>> net = transform([Genome.initial(3, 2, np.random.default_rng(0))]).take(0)
+        >>> state, y = forward(net, init_state(net.capacity), jnp.ones(3))
     """
     n_in, n_io = net.n_inputs, net.n_inputs + net.n_outputs
     weights = jnp.asarray(net.weights, jnp.float32)
@@ -417,13 +370,13 @@ def network_inputs(obs: Any, mean: Any = None, std: Any = None, clip: Any = None
     Works on numpy and JAX arrays alike (the device rollout and the host paths share it).
 
     Args:
-      obs: (..., I) raw observations.
-      mean: normalizer mean (broadcastable), or None for the raw observation.
-      std: normalizer standard deviation (with ``mean``).
-      clip: clip bound(s), broadcastable (``inf``: none), or None for no clipping.
+        obs: (..., I) raw observations.
+        mean: normalizer mean (broadcastable), or None for the raw observation.
+        std: normalizer standard deviation (with ``mean``).
+        clip: clip bound(s), broadcastable (``inf``: none), or None for no clipping.
 
     Returns:
-      The inputs, of the dtype the arithmetic gives.
+        The inputs, of the dtype the arithmetic gives.
     """
     x = obs if mean is None else (obs - mean) / std
     return x if clip is None else x.clip(-clip, clip)
@@ -435,12 +388,12 @@ def outputs_to_actions(y: Any, low: Any = -1.0, high: Any = 1.0) -> Any:
     The action mapping of every evaluator, the replay and the renderer (numpy or JAX).
 
     Args:
-      y: (..., O) output values.
-      low: lower action bound(s).
-      high: upper action bound(s).
+        y: (..., O) output values.
+        low: lower action bound(s).
+        high: upper action bound(s).
 
     Returns:
-      Actions of the same shape (``2 y - 1`` for the default bounds).
+        Actions of the same shape (``2 y - 1`` for the default bounds).
     """
     return y * (high - low) + low
 
@@ -456,14 +409,14 @@ class HostNetwork:
     so its outputs do not depend on which other networks share it.
 
     Args:
-      population: a :class:`Population` with batch shape (B,) (numpy or JAX arrays).
-      rows: optional (R,) indices: step only those networks of the population.
+        population: a :class:`Population` with batch shape (B,) (numpy or JAX arrays).
+        rows: optional (R,) indices: step only those networks of the population.
 
     Example:
-      >>> net = HostNetwork(transform([Genome.initial(3, 2, np.random.default_rng(0))]))
-      >>> values, y = net.step(net.initial_values(), np.ones((1, 3)))
-      >>> y.shape
-      (1, 2)
+        >>> net = HostNetwork(transform([Genome.initial(3, 2, np.random.default_rng(0))]))
+        >>> values, y = net.step(net.initial_values(), np.ones((1, 3)))
+        >>> y.shape
+        (1, 2)
     """
 
     def __init__(self, population: Population, rows: np.ndarray | None = None) -> None:
@@ -503,7 +456,7 @@ class HostNetwork:
         """Node values at the start of an episode.
 
         Returns:
-          (B, N) float64 zeros.
+            (B, N) float64 zeros.
         """
         return np.zeros((self.batch_size, self.capacity))
 
@@ -511,11 +464,11 @@ class HostNetwork:
         """One synchronous two-phase update of every network (pure: ``values`` is not changed).
 
         Args:
-          values: (B, N) node values after the previous step.
-          x: (B, I) network inputs.
+            values: (B, N) node values after the previous step.
+            x: (B, I) network inputs.
 
         Returns:
-          ``(new_values (B, N), y (B, O))`` with y in [0, 1].
+            ``(new_values (B, N), y (B, O))`` with y in [0, 1].
         """
         b, n, i, o = self.batch_size, self.capacity, self.n_inputs, self.n_outputs
         x = np.asarray(x)

@@ -1,40 +1,11 @@
 """MBEANN genomes as flat numpy arrays.
 
-A :class:`Genome` holds one network's genes as a handful of flat numpy arrays (no object graph),
-so copying a genome is a few array copies and the phenotype compiler can read the arrays
-directly. The operon structure of MBEANN is kept as an operon id per node and per link:
-
-* operon 0 holds all input and output nodes and the links among them (input -> output and
-  output self-loops);
-* every hidden node lives in exactly one operon ``i >= 1``; a link belongs to the operon of its
-  hidden endpoint (a link never joins hidden nodes of two different operons).
-
-Invariants (checked by :meth:`Genome.validate`):
-
-* nodes are sorted by id; ids ``0..I-1`` are the inputs, ``I..I+O-1`` the outputs, hidden ids
-  come after, in creation order; since nodes are never deleted and each id is issued to one
-  node, the ids are exactly ``0..n_nodes-1`` and ``next_node_id == n_nodes`` (so a node's id is
-  also its position in the arrays, and its slot in a compiled network);
-* links are sorted by id; ids are unique and smaller than ``next_link_id``;
-* no link into an input, no link from an output to another output, no hidden -> hidden link
-  across operons, no dangling node id, no two links with the same (source, target);
-* each link's operon is the operon of its hidden endpoint (0 if it has none);
-* every operon ``1..next_operon_id-1`` holds at least one hidden node (operons are created with
-  their first node and nodes are never deleted), so ``n_operons == next_operon_id``.
-
-Initial weights and output biases are drawn from N(0, 0.01), read as mean 0 and *standard
-deviation* 0.01 (pyMBEANN's ``random.normalvariate(mean, scale)``), then clipped to [-1, 1].
-
-JSON format (``Genome.to_json``), version 1::
-
-    {"format": "mbeann_jax.genome", "version": 1,
-     "n_inputs": int, "n_outputs": int,
-     "next_node_id": int, "next_link_id": int, "next_operon_id": int, "step_size": float,
-     "nodes": {"id": [int], "role": [int], "operon": [int], "bias": [float]},
-     "links": {"id": [int], "src": [int], "dst": [int], "weight": [float], "operon": [int]}}
-
-Roles are ``0`` input, ``1`` hidden, ``2`` output. Floats are written as Python floats, which
-``json`` prints with ``repr``, so a round trip is exact.
+A :class:`Genome` holds one network's node and link genes in a few flat numpy arrays (no
+object graph), so a copy is a few array copies and the phenotype compiler reads the arrays
+directly. MBEANN's operons are an operon id per node and per link: operon 0 holds the inputs,
+the outputs and the links among them; every hidden node lives in one operon ``i >= 1``.
+:meth:`Genome.validate` checks the invariants; :meth:`Genome.to_json` writes the genome format
+of ``docs/formats.md``.
 """
 
 from __future__ import annotations
@@ -79,21 +50,21 @@ class Genome:
     arrays for the child.
 
     Attributes:
-      n_inputs: number of input nodes ``I`` (ids ``0..I-1``).
-      n_outputs: number of output nodes ``O`` (ids ``I..I+O-1``).
-      node_id: (n_nodes,) int64, sorted ascending.
-      node_role: (n_nodes,) int8, ``ROLE_INPUT``, ``ROLE_HIDDEN`` or ``ROLE_OUTPUT``.
-      node_operon: (n_nodes,) int32, 0 for inputs and outputs, >= 1 for hidden nodes.
-      node_bias: (n_nodes,) float64, 0 and unused for inputs.
-      link_id: (n_links,) int64, sorted ascending, never reused.
-      link_src: (n_links,) int64 source node ids.
-      link_dst: (n_links,) int64 target node ids.
-      link_weight: (n_links,) float64.
-      link_operon: (n_links,) int32 operon of each link.
-      next_node_id: next unused node id.
-      next_link_id: next unused link id.
-      next_operon_id: next unused operon id (equals the number of operons, operon 0 included).
-      step_size: self-adaptive mutation step size (``step_mode="sa_one"``); unused otherwise.
+        n_inputs: number of input nodes ``I`` (ids ``0..I-1``).
+        n_outputs: number of output nodes ``O`` (ids ``I..I+O-1``).
+        node_id: (n_nodes,) int64, sorted ascending.
+        node_role: (n_nodes,) int8, ``ROLE_INPUT``, ``ROLE_HIDDEN`` or ``ROLE_OUTPUT``.
+        node_operon: (n_nodes,) int32, 0 for inputs and outputs, >= 1 for hidden nodes.
+        node_bias: (n_nodes,) float64, 0 and unused for inputs.
+        link_id: (n_links,) int64, sorted ascending, never reused.
+        link_src: (n_links,) int64 source node ids.
+        link_dst: (n_links,) int64 target node ids.
+        link_weight: (n_links,) float64.
+        link_operon: (n_links,) int32 operon of each link.
+        next_node_id: next unused node id.
+        next_link_id: next unused link id.
+        next_operon_id: next unused operon id (equals the number of operons, operon 0 included).
+        step_size: self-adaptive mutation step size (``step_mode="sa_one"``); unused otherwise.
     """
 
     n_inputs: int
@@ -132,20 +103,20 @@ class Genome:
         ``N(0, std**2)`` clipped to ``[-bound, bound]``.
 
         Args:
-          n_inputs: number of inputs ``I`` (>= 1).
-          n_outputs: number of outputs ``O`` (>= 1).
-          rng: the random generator to draw biases and weights from.
-          std: standard deviation of the initial weights and biases (0.01 in the paper).
-          bound: clip bound of the initial values.
-          step_size: initial self-adaptive step size (``sa_one``).
+            n_inputs: number of inputs ``I`` (>= 1).
+            n_outputs: number of outputs ``O`` (>= 1).
+            rng: the random generator to draw biases and weights from.
+            std: standard deviation of the initial weights and biases (0.01 in the paper).
+            bound: clip bound of the initial values.
+            step_size: initial self-adaptive step size (``sa_one``).
 
         Returns:
-          A new genome with ``I * O`` links and no hidden node.
+            A new genome with ``I * O`` links and no hidden node.
 
         Example:
-          >>> g = Genome.initial(17, 6, np.random.default_rng(0))
-          >>> g.n_links, g.n_hidden, g.n_operons
-          (102, 0, 1)
+            >>> g = Genome.initial(17, 6, np.random.default_rng(0))
+            >>> g.n_links, g.n_hidden, g.n_operons
+            (102, 0, 1)
         """
         n_inputs, n_outputs = int(n_inputs), int(n_outputs)
         if n_inputs < 1 or n_outputs < 1:
@@ -184,7 +155,7 @@ class Genome:
         """A deep copy (array copies; counters and step size are immutable scalars).
 
         Returns:
-          A new genome that shares no array with this one.
+            A new genome that shares no array with this one.
         """
         return Genome(
             self.n_inputs,
@@ -232,10 +203,10 @@ class Genome:
         """Exact equality of every gene, counter and the step size.
 
         Args:
-          other: the genome to compare with.
+            other: the genome to compare with.
 
         Returns:
-          True if both genomes are identical (dtypes included).
+            True if both genomes are identical (dtypes included).
         """
         if not isinstance(other, Genome):
             return False
@@ -251,10 +222,10 @@ class Genome:
     # ------------------------------------------------------------------ JSON
 
     def to_json(self) -> dict[str, Any]:
-        """A JSON-serialisable dict (format documented in the module docstring).
+        """A JSON-serialisable dict (the genome format of ``docs/formats.md``).
 
         Returns:
-          A dict of Python ints, floats and lists; ``json.dumps`` of it round-trips exactly.
+            A dict of Python ints, floats and lists; ``json.dumps`` of it round-trips exactly.
         """
         return {
             "format": JSON_FORMAT,
@@ -285,13 +256,13 @@ class Genome:
         """Rebuild a genome from :meth:`to_json` output and validate it.
 
         Args:
-          data: the dict produced by :meth:`to_json` (possibly via ``json.loads``).
+            data: the dict produced by :meth:`to_json` (possibly via ``json.loads``).
 
         Returns:
-          The genome.
+            The genome.
 
         Raises:
-          ValueError: on an unknown format or version, missing keys, or an invalid genome.
+            ValueError: on an unknown format or version, missing keys, or an invalid genome.
         """
         if not isinstance(data, dict):
             raise ValueError(f"genome JSON must be an object, got {type(data).__name__}")
@@ -330,10 +301,10 @@ class Genome:
         """``json.dumps(self.to_json(), **kwargs)``.
 
         Args:
-          **kwargs: passed to ``json.dumps``.
+            **kwargs: passed to ``json.dumps``.
 
         Returns:
-          The JSON text.
+            The JSON text.
         """
         return json.dumps(self.to_json(), **kwargs)
 
@@ -342,23 +313,42 @@ class Genome:
         """Parse :meth:`to_json_str` output.
 
         Args:
-          text: JSON text.
+            text: JSON text.
 
         Returns:
-          The validated genome.
+            The validated genome.
         """
         return cls.from_json(json.loads(text))
 
     # ------------------------------------------------------------------ validation
 
     def validate(self) -> None:
-        """Check every invariant listed in the module docstring.
+        """Check the genome's invariants, which mutation keeps and the phenotype relies on.
+
+        * every gene array is 1-d with its dtype, node and link arrays of equal lengths;
+        * node ids are exactly ``0..n_nodes-1`` (inputs, outputs, then hidden nodes in creation
+          order; nodes are never deleted), so ``next_node_id == n_nodes`` and a node's id is
+          its position and its slot in a compiled network; roles follow the ids;
+        * inputs and outputs are in operon 0, hidden nodes in operons ``1..next_operon_id-1``,
+          each of which holds a hidden node; input biases are 0, every bias and weight finite;
+        * links are sorted by id, ids below ``next_link_id``; no dangling node id, no link into
+          an input, from an output to another output or across the hidden nodes of two
+          operons, no two links with the same (source, target); a link's operon is that of
+          its hidden endpoint (0 without one);
+        * the step size is positive and finite.
 
         Raises:
-          ValueError: naming the first violated invariant and the offending gene.
+            ValueError: naming the first violated invariant and the offending gene.
         """
+        self._check_arrays()
+        self._check_nodes()
+        self._check_links()
+        if not (np.isfinite(self.step_size) and self.step_size > 0):
+            raise ValueError(f"step_size must be positive and finite, got {self.step_size!r}")
+
+    def _check_arrays(self) -> None:
+        """The gene arrays' types, dtypes and lengths."""
         n_in, n_out = self.n_inputs, self.n_outputs
-        n_io = n_in + n_out
         if n_in < 1 or n_out < 1:
             raise ValueError(f"n_inputs and n_outputs must be >= 1, got {n_in}, {n_out}")
         for name in _NODE_FIELDS + _LINK_FIELDS:
@@ -376,7 +366,10 @@ class Genome:
             if getattr(self, name).shape[0] != n_links:
                 raise ValueError(f"{name} has length {getattr(self, name).shape[0]}, not {n_links}")
 
-        # --- nodes
+    def _check_nodes(self) -> None:
+        """Node ids, roles, operons and biases."""
+        n_in, n_io = self.n_inputs, self.n_inputs + self.n_outputs
+        n_nodes = self.node_id.shape[0]
         nid, role, op = self.node_id, self.node_role, self.node_operon
         if n_nodes < n_io:
             raise ValueError(f"genome has {n_nodes} nodes, fewer than I + O = {n_io}")
@@ -433,7 +426,10 @@ class Genome:
             k = int(np.flatnonzero(~np.isfinite(self.node_bias))[0])
             raise ValueError(f"node {int(nid[k])} has a non-finite bias")
 
-        # --- links
+    def _check_links(self) -> None:
+        """Link ids, endpoints, the allowed pairs and the links' operons."""
+        n_nodes, n_links = self.node_id.shape[0], self.link_id.shape[0]
+        nid, role, op = self.node_id, self.node_role, self.node_operon
         lid, src, dst = self.link_id, self.link_src, self.link_dst
         if n_links > 1 and np.any(np.diff(lid) <= 0):
             k = int(np.flatnonzero(np.diff(lid) <= 0)[0])
@@ -497,5 +493,3 @@ class Genome:
                 kk = int(order[1:][dup][0])
                 s, d = int(nid[kk // n_nodes]), int(nid[kk % n_nodes])
                 raise ValueError(f"duplicate link: more than one link {s} -> {d}")
-        if not (np.isfinite(self.step_size) and self.step_size > 0):
-            raise ValueError(f"step_size must be positive and finite, got {self.step_size!r}")

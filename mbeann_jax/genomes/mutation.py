@@ -1,45 +1,11 @@
 """MBEANN mutations on :class:`~mbeann_jax.genomes.genome.Genome`: parameters, add-node, add-link.
 
 Every function takes an explicit ``numpy.random.Generator`` and returns a NEW genome (the
-input is never modified). :func:`mutate` applies, in order, parameter mutation, add-node and
-add-link (``topology=False`` skips the last two: SPLIT-MBEANN's parameter-only group).
-
-Random draws, in order, for one :func:`mutate` call (so a given seed gives given genomes,
-and a population mutated in one loop equals each genome mutated alone with the same stream):
-
-1. parameters: ``sa_one`` only: one normal for the step size; ``p_param > 0``: one normal
-   per parameter (links in order, then output and hidden biases in node order);
-   ``0 < p_param < 1`` only: then one uniform per parameter (same order) for the mask;
-2. add-node: one uniform per operon existing before the call (operon order), then for each
-   selected operon that has links, one uniform to pick the link;
-3. add-link: one uniform per operon existing after add-node, then for each selected operon
-   that has a free allowed pair, uniforms to pick the pair (rejection sampling over the
-   operon's allowed pairs, or a single uniform over the enumerated free pairs when fewer than
-   1/8 of them are free; either way the pick is uniform over the free pairs).
-
-Semantics (``docs/algorithm.md``):
-
-* parameter: ``w += s * N(0, 1)`` with probability ``p_param`` per weight and per bias (inputs
-  have none), then clipped to the bounds. ``s`` is ``step_size`` (``"fixed"``) or the genome's
-  own step size (``"sa_one"``), updated first as ``s <- clip(s * exp(tau * N), s_min, s_max)``
-  with ``tau = 1 / sqrt(n_params)``; ``n_params`` counts as pyMBEANN does: link ids ever issued
-  plus non-input node ids ever issued (``next_link_id + next_node_id - n_inputs``).
-* add-node, per operon with probability ``p_node``: pick one of its links uniformly, remove it,
-  add a hidden node (bias 0.5), a link ``new -> target`` with the old weight and a link
-  ``source -> new`` with weight 1.0 (ids in that order, as pyMBEANN). A split in operon 0 makes
-  a new operon of the node and its two links; elsewhere they join the operon. Operons without
-  links are skipped (pyMBEANN stops there; we continue). The operon created by this call is not
-  itself visited, so at most one operon is created per call.
-* add-link, per operon with probability ``p_link``: pick uniformly an allowed, not yet linked
-  (source, target) pair of the operon and add it with weight 0. Operon 0: input -> output and
-  output self-loops. Operon i >= 1 with hidden set H: (input | output | H) -> H and H -> output.
-* ``probability_mode="network"``: ``p' = max(floor, 1 - (1 - p) ** (1 / n_operons))`` with
-  floors 0.01 (add-node) and 0.1 (add-link); ``n_operons`` counts operon 0 and is taken at the
-  start of each of the two mutations.
-
-Host cost: whole-array numpy operations per genome (no per-link Python loop); add-link never
-builds a candidate table unless fewer than 1/8 of the operon's pairs are free.
-``benchmarks/host_ops.py`` measures it (``benchmarks/README.md`` gives the figures).
+parent is never modified). :func:`mutate` applies parameter mutation, add-node and add-link in
+that order (``topology=False`` skips the last two: SPLIT-MBEANN's parameter-only group). The
+mutations are those of ``docs/algorithm.md`` ("Mutations"); the order in which one call draws
+its random numbers, which makes a seed give the same genomes, is in ``docs/architecture.md``
+("genomes/").
 """
 
 from __future__ import annotations
@@ -52,7 +18,7 @@ import numpy as np
 
 from mbeann_jax.genomes.genome import ROLE_HIDDEN, Genome
 
-try:  # the clip ufunc without np.clip's Python-level dispatch (5x faster on small arrays)
+try:  # the clip ufunc itself, without np.clip's Python-level dispatch (small arrays)
     from numpy._core.umath import clip as _clip
 except ImportError:  # pragma: no cover
     _clip = np.clip
@@ -71,18 +37,18 @@ class MutationConfig:
     """Mutation rules (the genes live in the genome, the rules here).
 
     Attributes:
-      p_param: probability that each weight and each bias is perturbed.
-      step_size: fixed step size ``s`` (0.01 HalfCheetah, 0.005 Hopper/Walker2d).
-      p_node: add-node probability (per operon, or per network, see ``probability_mode``).
-      p_link: add-link probability.
-      probability_mode: ``"operon"`` (the paper) or ``"network"`` (pyMBEANN's MuJoCo example).
-      step_mode: ``"fixed"`` or ``"sa_one"`` (self-adaptive single step size).
-      sa_min: lower clip of the self-adaptive step size.
-      sa_max: upper clip of the self-adaptive step size.
-      weight_bounds: (low, high) clip of weights after every mutation.
-      bias_bounds: (low, high) clip of biases after every mutation.
-      network_node_floor: floor of the add-node probability in ``"network"`` mode.
-      network_link_floor: floor of the add-link probability in ``"network"`` mode.
+        p_param: probability that each weight and each bias is perturbed.
+        step_size: fixed step size ``s`` (0.01 HalfCheetah, 0.005 Hopper/Walker2d).
+        p_node: add-node probability (per operon, or per network, see ``probability_mode``).
+        p_link: add-link probability.
+        probability_mode: ``"operon"`` (the paper) or ``"network"`` (pyMBEANN's MuJoCo example).
+        step_mode: ``"fixed"`` or ``"sa_one"`` (self-adaptive single step size).
+        sa_min: lower clip of the self-adaptive step size.
+        sa_max: upper clip of the self-adaptive step size.
+        weight_bounds: (low, high) clip of weights after every mutation.
+        bias_bounds: (low, high) clip of biases after every mutation.
+        network_node_floor: floor of the add-node probability in ``"network"`` mode.
+        network_link_floor: floor of the add-link probability in ``"network"`` mode.
     """
 
     # The fields with help text are run settings (``Config``, the command line); the rest
@@ -142,10 +108,10 @@ class MutationConfig:
         """The add-node probability applied to each operon of a genome with ``n_operons``.
 
         Args:
-          n_operons: number of operons, operon 0 included.
+            n_operons: number of operons, operon 0 included.
 
         Returns:
-          ``p_node`` (``"operon"`` mode) or the network-normalised probability.
+            ``p_node`` (``"operon"`` mode) or the network-normalised probability.
         """
         return _probability(self.p_node, n_operons, self.network_node_floor, self)
 
@@ -153,10 +119,10 @@ class MutationConfig:
         """The add-link probability applied to each operon of a genome with ``n_operons``.
 
         Args:
-          n_operons: number of operons, operon 0 included.
+            n_operons: number of operons, operon 0 included.
 
         Returns:
-          ``p_link`` (``"operon"`` mode) or the network-normalised probability.
+            ``p_link`` (``"operon"`` mode) or the network-normalised probability.
         """
         return _probability(self.p_link, n_operons, self.network_link_floor, self)
 
@@ -226,16 +192,16 @@ def mutate_parameters(genome: Genome, config: MutationConfig, rng: np.random.Gen
     """Gaussian perturbation of every weight and bias (paper eq. 6), then clipping.
 
     Args:
-      genome: the parent (not modified).
-      config: mutation rules (``p_param``, ``step_mode``, ``step_size``, bounds).
-      rng: random generator.
+        genome: the parent (not modified).
+        config: mutation rules (``p_param``, ``step_mode``, ``step_size``, bounds).
+        rng: random generator.
 
     Returns:
-      The mutated copy; its topology equals the parent's.
+        The mutated copy; its topology equals the parent's.
 
     Example:
-      >>> g = Genome.initial(3, 2, np.random.default_rng(0))
-      >>> child = mutate_parameters(g, MutationConfig(), np.random.default_rng(1))
+        >>> g = Genome.initial(3, 2, np.random.default_rng(0))
+        >>> child = mutate_parameters(g, MutationConfig(), np.random.default_rng(1))
     """
     g = _child(genome)
     _mutate_parameters(g, config, rng)
@@ -311,12 +277,12 @@ def add_node(genome: Genome, config: MutationConfig, rng: np.random.Generator) -
     """Add-node mutation: per operon, maybe split one of its links with a new hidden node.
 
     Args:
-      genome: the parent (not modified).
-      config: mutation rules (``p_node``, ``probability_mode``).
-      rng: random generator.
+        genome: the parent (not modified).
+        config: mutation rules (``p_node``, ``probability_mode``).
+        rng: random generator.
 
     Returns:
-      The mutated copy.
+        The mutated copy.
     """
     g = genome.copy()
     _add_node(g, config, rng)
@@ -378,11 +344,11 @@ def allowed_pairs(genome: Genome, operon: int) -> tuple[np.ndarray, np.ndarray]:
     (input | output | H) -> H and H -> output (self-loops on H included).
 
     Args:
-      genome: the genome.
-      operon: the operon id.
+        genome: the genome.
+        operon: the operon id.
 
     Returns:
-      ``(src, dst)`` int64 arrays of node ids.
+        ``(src, dst)`` int64 arrays of node ids.
     """
     if not 0 <= operon < genome.next_operon_id:
         raise ValueError(f"operon {operon} does not exist (genome has {genome.n_operons})")
@@ -488,12 +454,12 @@ def add_link(genome: Genome, config: MutationConfig, rng: np.random.Generator) -
     """Add-link mutation: per operon, maybe add one allowed, not yet linked pair (weight 0).
 
     Args:
-      genome: the parent (not modified).
-      config: mutation rules (``p_link``, ``probability_mode``).
-      rng: random generator.
+        genome: the parent (not modified).
+        config: mutation rules (``p_link``, ``probability_mode``).
+        rng: random generator.
 
     Returns:
-      The mutated copy (equal to the parent if no operon was selected or none had a free pair).
+        The mutated copy (equal to the parent if no operon was selected or none had a free pair).
     """
     g = genome.copy()
     _add_link(g, config, rng)
@@ -509,17 +475,17 @@ def mutate(
     """Mutate a copy of ``genome``: parameters, then add-node, then add-link.
 
     Args:
-      genome: the parent (never modified).
-      config: mutation rules.
-      rng: random generator (draw order documented in the module docstring).
-      topology: False applies parameter mutation only (SPLIT-MBEANN's parameter group).
+        genome: the parent (never modified).
+        config: mutation rules.
+        rng: random generator (its draw order: ``docs/architecture.md``, "genomes/").
+        topology: False applies parameter mutation only (SPLIT-MBEANN's parameter group).
 
     Returns:
-      The child genome.
+        The child genome.
 
     Example:
-      >>> rng = np.random.default_rng(0)
-      >>> child = mutate(Genome.initial(17, 6, rng), MutationConfig(), rng)
+        >>> rng = np.random.default_rng(0)
+        >>> child = mutate(Genome.initial(17, 6, rng), MutationConfig(), rng)
     """
     g = _child(genome)
     _mutate_parameters(g, config, rng)
@@ -541,13 +507,13 @@ def mutate_population(
     result for genome ``i`` depends only on the generator's state when its turn comes.
 
     Args:
-      genomes: parents (not modified).
-      config: mutation rules.
-      rng: random generator, consumed genome by genome.
-      topology: one bool for all, or one per genome (SPLIT-MBEANN's topology group mask).
+        genomes: parents (not modified).
+        config: mutation rules.
+        rng: random generator, consumed genome by genome.
+        topology: one bool for all, or one per genome (SPLIT-MBEANN's topology group mask).
 
     Returns:
-      The children, in order.
+        The children, in order.
     """
     n = len(genomes)
     if isinstance(topology, bool | np.bool_):

@@ -1,18 +1,10 @@
 """OpenAI-ES running observation statistics (host side, float64).
 
-As in the OpenAI evolution-strategies-starter (``RunningStat``): sums start at
-``sum = 0``, ``sumsq = eps``, ``count = eps`` with ``eps = 1e-2``, so the first generation sees
-``mean = 0`` and ``std = 1``. Then
-
-* ``mean = sum / count``;
-* ``std = sqrt(max(sumsq / count - mean ** 2, 1e-2))`` (the floor is on the variance);
-* network input ``= clip((obs - mean) / std, -5, 5)`` (done by the evaluator).
-
-Statistics come from the raw observations (reset one included, terminal one not) of the
-episodes the evaluator was told to record; the run loop adds a generation's statistics after
-that generation, so generation g is normalized with what generations ``< g`` recorded.
-Episodes that diverged, or whose sums are not finite, are left out (:func:`usable_episodes`):
-NaN or exploding observations never enter the statistics.
+:class:`RunningStat` is the OpenAI evolution-strategies starter's ``RunningStat``: sums start at
+``sum = 0``, ``sumsq = count = 1e-2`` (so the first generation sees mean 0 and std 1), and
+``std = sqrt(max(sumsq / count - mean ** 2, 1e-2))``. A run adds a generation's recorded
+statistics after it; episodes that diverged or whose sums are not finite are left out
+(:func:`usable_episodes`). ``docs/algorithm.md`` ("Input normalization") gives the method.
 """
 
 from __future__ import annotations

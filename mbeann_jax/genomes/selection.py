@@ -1,27 +1,11 @@
 """Tournament selection and elitism on the host (numpy).
 
-Tournament (docs/algorithm.md): for each parent, draw ``k`` distinct individuals uniformly (without
-replacement), keep the fittest; tournaments are independent, so an individual can win several
-(selection with replacement across tournaments).
-
-Fitness values that are NaN count as ``-inf`` (a diverged episode never wins against a finite
-one). Ties are broken by draw order: among equally fit contestants the one drawn first wins.
-
-Random draws depend on the population size P (the same for every ``k``):
-
-* ``P <= EXACT_DRAW_POPULATION`` (4096): one call consumes exactly ``n * P`` uniforms, as
-  ``rng.random((n, P))`` would (drawn a block of rows at a time, so the memory stays
-  ``O(P)``); the ``k`` smallest keys of row ``i`` are tournament ``i``'s contestants, in
-  increasing key order (the draw order). These are the draws of every run made so far, so
-  their selections, histories and checkpoints stay as they were; the time is ``O(n * P)``.
-* ``P > EXACT_DRAW_POPULATION``: each winner is drawn directly from the distribution of a
-  tournament's winner, in ``O(P log P + n log P)`` time and ``O(P + n)`` memory whatever
-  ``k``: with the population sorted by fitness (best first), the best contestant of ``k``
-  distinct uniform draws sits at position ``m`` with probability
-  ``(C(P - m, k) - C(P - m - 1, k)) / C(P, k)``, and among equally fit individuals the one
-  drawn first is each of them with equal chance. One call consumes ``2 n`` uniforms: ``n``
-  for the winners' positions (inverse CDF), then ``n`` for the picks among equals. The
-  selection probabilities are exactly those of the explicit tournament; the draws differ.
+A tournament draws ``k`` distinct individuals uniformly and keeps the fittest; tournaments are
+independent, so an individual can win several (``docs/algorithm.md``, "Selection"). NaN
+fitness counts as ``-inf``; among equally fit contestants the one drawn first wins. Up to
+:data:`EXACT_DRAW_POPULATION` individuals the contestants come from ``n x P`` uniform keys;
+a larger population draws each winner from the exact distribution of a tournament's winner
+(``docs/architecture.md``, "genomes/", gives both draws).
 """
 
 from __future__ import annotations
@@ -31,7 +15,7 @@ import math
 import numpy as np
 
 EXACT_DRAW_POPULATION = 4096
-"""The largest population whose tournaments draw ``n * P`` uniform keys (see the module)."""
+"""The largest population whose tournaments draw ``n * P`` uniform keys."""
 
 _BLOCK_KEYS = 1 << 20
 """Uniform keys drawn at a time by the exact draw (8 MiB of float64)."""
@@ -59,7 +43,7 @@ def tournament(fitness: np.ndarray, n: int, k: int, rng: np.random.Generator) ->
         n: number of tournaments (parents to select).
         k: tournament size, ``1 <= k <= P``.
         rng: random generator (consumes ``n * P`` uniforms for ``P <=
-            EXACT_DRAW_POPULATION``, else ``2 n``; see the module docstring).
+            EXACT_DRAW_POPULATION``, else ``2 n``).
 
     Returns:
         (n,) int64 indices into the population.
@@ -102,7 +86,13 @@ def _tournament_keys(f: np.ndarray, n: int, k: int, rng: np.random.Generator) ->
 
 
 def _tournament_ranks(f: np.ndarray, n: int, k: int, rng: np.random.Generator) -> np.ndarray:
-    """Winners drawn from the distribution of a tournament's winner (see the module)."""
+    """Winners drawn from the distribution of a tournament's winner, ``2 n`` uniforms.
+
+    With the population sorted by fitness (best first), the best of ``k`` distinct uniform
+    draws sits at position ``m`` with probability ``(C(P - m, k) - C(P - m - 1, k)) / C(P, k)``:
+    ``n`` uniforms pick the positions (inverse CDF), ``n`` more one of the individuals equally
+    fit as the one at each position, uniformly. O(P log P + n log P) time, O(P + n) memory.
+    """
     p = f.shape[0]
     order = np.argsort(-f, kind="stable")  # best first
     # survive[m] = P(every contestant sits at position >= m) = C(P - m, k) / C(P, k).
