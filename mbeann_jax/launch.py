@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+from mbeann_jax import cli
 from mbeann_jax.runs.distributed import initialize_from_env, process_dir, trial_share
 
 
@@ -25,8 +26,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         The exit status.
     """
-    from mbeann_jax import cli
-
     argv = list(sys.argv[1:] if argv is None else argv)
     auto = "--auto" in argv
     argv = [a for a in argv if a != "--auto"]

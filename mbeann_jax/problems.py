@@ -1,26 +1,10 @@
 """Your own problem: a brax env, or a fitness function over the networks.
 
-A run's task is one of
-
-* a **registered name**: the paper's ``"HalfCheetah-v5"``, ``"Hopper-v5"``, ``"Walker2d-v5"``,
-  the toy ``"PointReach-v0"``, or a name added with ``mbeann_jax.envs.register``;
-* an **entry point** ``"module:attr"`` naming, in a module Python can import (the working
-  directory is tried as well), either
-
-  - a brax env: any ``brax.envs.base.Env`` subclass or factory (called with the run's
-    ``env_options``) or instance. Each network acts for one episode per evaluation, its
-    outputs in [0, 1] mapped to actions in [-1, 1]; the return is the fitness. The library
-    adds what a plain brax env lacks (the divergence flag, ``mbeann_jax.envs.adapt``);
-    episodes run on the MJX backend (``backend="auto"`` picks it for any env but the three
-    Gymnasium tasks);
-  - a :class:`FitnessProblem`: a fitness function for problems without an environment (XOR,
-    function approximation), evaluated by the ``"function"`` backend.
-
-The run directory records the task string (its ``config.json``; for a registered name of
-your own also the entry point it was registered with), so ``resume``, ``evaluate`` and
-``report`` rebuild the problem in a new process, and the command line takes the same string
-(``--task my_problems:XOR``). Define the object at the top level of a module, not in a
-notebook or ``__main__``, for a run that must resume elsewhere.
+A run's task is a registered name (the paper's ``"Hopper-v5"`` and the others, the toy
+``"PointReach-v0"``, a name added with ``mbeann_jax.envs.register``) or an entry point
+``"module:attr"`` of a brax env or of a :class:`FitnessProblem`. The run directory records the
+string, so ``resume``, ``evaluate`` and ``report`` rebuild the problem in a new process; define
+the object at the top level of a module. ``docs/problems.md`` shows both kinds.
 
 Example:
     >>> import jax.numpy as jnp
@@ -34,8 +18,11 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import sys
 from collections.abc import Callable
 from typing import Any
+
+from mbeann_jax import envs
 
 __all__ = [
     "FitnessProblem",
@@ -103,8 +90,6 @@ def load(task: str) -> Any:
     Raises:
         ValueError: for an unknown name or an entry point that does not load.
     """
-    from mbeann_jax import envs
-
     return envs.load_entry_point(envs.entry_point(task))
 
 
@@ -122,8 +107,6 @@ def task_kind(task: str) -> str:
     Raises:
         ValueError: for an unknown name or an entry point that does not load.
     """
-    from mbeann_jax import envs
-
     if task in envs.registered_names():
         return "env"
     return "fitness" if isinstance(load(task), FitnessProblem) else "env"
@@ -145,8 +128,6 @@ def entry_point_of(obj: Any) -> str:
         ValueError: when no importable module has a top-level name for ``obj`` (an object
             made in a function, or in ``__main__``, cannot be rebuilt by another process).
     """
-    import sys
-
     candidates = [getattr(obj, "__module__", None)]
     if isinstance(obj, FitnessProblem):
         candidates.append(getattr(obj.fitness, "__module__", None))
@@ -187,8 +168,6 @@ def task_record(task: str) -> dict[str, str]:
     Returns:
         ``{"task_entry_point": "module:attr"}`` for such a name, else ``{}``.
     """
-    from mbeann_jax import envs
-
     if task in envs.registered_names():
         ref = envs.entry_point(task)
         if not ref.startswith("mbeann_jax.envs."):
@@ -203,8 +182,6 @@ def register_recorded(task: Any, record: dict[str, Any]) -> None:
         task: the recorded task string.
         record: the run's ``config.json`` data (:func:`task_record`'s key, when present).
     """
-    from mbeann_jax import envs
-
     ref = record.get("task_entry_point")
     if isinstance(task, str) and isinstance(ref, str) and task not in envs.registered_names():
         envs.register(task, ref)

@@ -24,6 +24,7 @@ from matplotlib.patches import Circle, FancyArrowPatch, Patch
 from matplotlib.transforms import ScaledTranslation
 
 from mbeann_jax.analysis.plot import plt
+from mbeann_jax.genomes.genome import ROLE_HIDDEN, ROLE_INPUT, ROLE_OUTPUT
 
 POSITIVE_COLOR = "tab:red"
 NEGATIVE_COLOR = "tab:blue"
@@ -56,8 +57,6 @@ def network_layout(genome: Any) -> dict[int, tuple[float, float]]:
     Returns:
         node id -> (x, y) with y in [0, 1].
     """
-    from mbeann_jax.genomes.genome import ROLE_HIDDEN, ROLE_INPUT, ROLE_OUTPUT
-
     ids = np.asarray(genome.node_id)
     role = np.asarray(genome.node_role)
     operon = np.asarray(genome.node_operon)
@@ -95,8 +94,6 @@ def network_layout(genome: Any) -> dict[int, tuple[float, float]]:
 
 def _is_delayed(src_role: int, dst_role: int) -> bool:
     """True for links that act with one step of delay (two-phase update, docs/algorithm.md)."""
-    from mbeann_jax.genomes.genome import ROLE_HIDDEN, ROLE_OUTPUT
-
     if dst_role == ROLE_HIDDEN:
         return src_role in (ROLE_HIDDEN, ROLE_OUTPUT)
     return src_role == ROLE_OUTPUT and dst_role == ROLE_OUTPUT
@@ -114,16 +111,11 @@ def draw_network(
 ) -> Axes:
     """Draw one MBEANN network.
 
-    Nodes: inputs on the left, outputs on the right, hidden nodes in between grouped by
-    operon (see :func:`network_layout`); hidden nodes are colored by operon, inputs and
-    outputs (operon 0) gray. Links: width ``0.25 + max_width * |w| / scale`` and opacity
-    growing with ``|w| / scale`` (capped at ``|w| = scale``), where ``scale`` is
-    ``weight_scale`` or, by default, the 95th percentile of the network's nonzero ``|w|``
-    (evolved weights are often far below their bound 1, and the weight-1 links of add-node
-    would otherwise flatten everything else); red
-    for ``w > 0``, blue for ``w < 0``, light gray for ``w == 0`` (a fresh add-link). Links
-    that act with one step of delay (hidden -> hidden, output -> hidden, output self-loops)
-    are drawn dashed and curved; a self-loop is a small dashed circle beside its node.
+    Nodes sit as :func:`network_layout` places them, hidden nodes colored by operon, inputs
+    and outputs gray. A link's width is ``0.25 + max_width * min(|w| / scale, 1)`` and its
+    opacity grows with it; red for ``w > 0``, blue for ``w < 0``, light gray for ``w == 0`` (a
+    fresh add-link). Links that act one step later (hidden -> hidden, output -> hidden, output
+    self-loops) are dashed and curved; a self-loop is a small circle beside its node.
 
     Args:
         genome: a ``Genome`` (``mbeann_jax.genomes.genome``).
@@ -132,8 +124,10 @@ def draw_network(
         output_names: optional labels of the outputs (default ``y0, y1, ...``).
         title: the axes title (default: the network's size).
         max_width: line width added at ``|w| = scale``.
-        weight_scale: the ``|w|`` drawn at full width (default: the 95th percentile of the
-            network's nonzero ``|w|``); pass 1.0 to compare networks on the weights' bound.
+        weight_scale: the ``|w|`` drawn at full width, ``scale``; by default the 95th
+            percentile of the network's nonzero ``|w|`` (evolved weights are often far below
+            their bound 1, and add-node's weight-1 links would flatten the rest); pass 1.0 to
+            compare networks on the weights' bound.
         legend: draw a legend of the operons and the link styles.
 
     Returns:
@@ -143,8 +137,6 @@ def draw_network(
         >>> g = Genome.initial(17, 6, np.random.default_rng(0))  # doctest: +SKIP
         >>> draw_network(g)                                       # doctest: +SKIP
     """
-    from mbeann_jax.genomes.genome import ROLE_HIDDEN, ROLE_INPUT, ROLE_OUTPUT
-
     n_in, n_out = int(genome.n_inputs), int(genome.n_outputs)
     if input_names is not None and len(input_names) != n_in:
         raise ValueError(f"input_names has {len(input_names)} names for {n_in} inputs")
@@ -154,15 +146,33 @@ def draw_network(
         height = max(4.0, 0.3 * max(n_in, n_out, 1) + 1.0)
         _, ax = plt.subplots(figsize=(8.0, height))
     pos = network_layout(genome)
-    ids = np.asarray(genome.node_id)
-    role = dict(zip(ids.tolist(), np.asarray(genome.node_role).tolist(), strict=True))
-    operon = dict(zip(ids.tolist(), np.asarray(genome.node_operon).tolist(), strict=True))
+    ids = np.asarray(genome.node_id).tolist()
+    role = dict(zip(ids, np.asarray(genome.node_role).tolist(), strict=True))
+    operon = dict(zip(ids, np.asarray(genome.node_operon).tolist(), strict=True))
     ax.set_xlim(-0.18, 1.18)
     ax.set_ylim(-0.06, 1.08)
-    fig = ax.get_figure()
-    loop_r = 0.07  # self-loop radius in inches (round whatever the axes aspect)
+    scale = _weight_scale(np.asarray(genome.link_weight, dtype=np.float64), weight_scale)
+    _draw_links(ax, genome, pos, role, scale, max_width)  # first: below the nodes
+    _draw_nodes(ax, pos, role, operon, input_names, output_names, n_in, n_out)
+    ax.set_xlim(-0.18, 1.18)
+    ax.set_ylim(-0.06, 1.08)
+    ax.set_axis_off()
+    n_hidden = int(np.sum(np.asarray(genome.node_role) == ROLE_HIDDEN))
+    n_links = int(np.asarray(genome.link_id).shape[0])
+    n_operons = int(genome.next_operon_id)
+    ax.set_title(
+        title
+        or f"{n_in} inputs, {n_out} outputs, {n_hidden} hidden, {n_links} links, "
+        f"{n_operons} operons; full width at |w| = {scale:.3g}",
+        fontsize=9,
+    )
+    if legend:
+        _draw_legend(ax, sorted({operon[n] for n in pos if role[n] == ROLE_HIDDEN}))
+    return ax
 
-    weights = np.asarray(genome.link_weight, dtype=np.float64)
+
+def _weight_scale(weights: np.ndarray, weight_scale: float | None) -> float:
+    """The ``|w|`` drawn at full width: ``weight_scale``, or the 95th percentile of the nonzero."""
     if weight_scale is None:
         nonzero = np.abs(weights[weights != 0])
         scale = float(np.quantile(nonzero, 0.95)) if nonzero.size else 1.0
@@ -170,9 +180,20 @@ def draw_network(
         scale = float(weight_scale)
         if not scale > 0:
             raise ValueError(f"weight_scale must be > 0, got {weight_scale}")
-    scale = scale if scale > 0 else 1.0
+    return scale if scale > 0 else 1.0
 
-    # Links first (below the nodes).
+
+def _draw_links(
+    ax: Axes,
+    genome: Any,
+    pos: dict[int, tuple[float, float]],
+    role: dict[int, int],
+    scale: float,
+    max_width: float,
+) -> None:
+    """Every link as an arrow (curved and dashed when delayed), a self-loop as a small circle."""
+    fig = ax.get_figure()
+    loop_r = 0.07  # self-loop radius in inches (round whatever the axes aspect)
     for s, d, w in zip(
         np.asarray(genome.link_src).tolist(),
         np.asarray(genome.link_dst).tolist(),
@@ -226,7 +247,18 @@ def draw_network(
             )
         )
 
-    # Nodes.
+
+def _draw_nodes(
+    ax: Axes,
+    pos: dict[int, tuple[float, float]],
+    role: dict[int, int],
+    operon: dict[int, int],
+    input_names: Sequence[str] | None,
+    output_names: Sequence[str] | None,
+    n_in: int,
+    n_out: int,
+) -> None:
+    """The nodes, colored by role and operon, with input, output and hidden-node labels."""
     for nid, (x, y) in pos.items():
         r = role[nid]
         if r == ROLE_INPUT:
@@ -248,37 +280,25 @@ def draw_network(
         if role[nid] == ROLE_HIDDEN:
             ax.text(x, y, str(nid), ha="center", va="center", fontsize=5, zorder=4)
 
-    ax.set_xlim(-0.18, 1.18)
-    ax.set_ylim(-0.06, 1.08)
-    ax.set_axis_off()
-    n_hidden = int(np.sum(np.asarray(genome.node_role) == ROLE_HIDDEN))
-    n_links = int(np.asarray(genome.link_id).shape[0])
-    n_operons = int(genome.next_operon_id)
-    ax.set_title(
-        title
-        or f"{n_in} inputs, {n_out} outputs, {n_hidden} hidden, {n_links} links, "
-        f"{n_operons} operons; full width at |w| = {scale:.3g}",
-        fontsize=9,
+
+def _draw_legend(ax: Axes, hidden_operons: list[int]) -> None:
+    """The link styles, the node roles and the first ten hidden operons, below the network."""
+    handles: list[Any] = [
+        Line2D([], [], color=POSITIVE_COLOR, lw=2, label="w > 0"),
+        Line2D([], [], color=NEGATIVE_COLOR, lw=2, label="w < 0"),
+        Line2D([], [], color="0.4", lw=1.5, ls=(0, (3, 2)), label="delayed (recurrent)"),
+        Patch(fc="white", ec="0.3", label="input"),
+        Patch(fc="0.45", ec="0.1", label="output"),
+    ]
+    for o in hidden_operons[:10]:
+        handles.append(Patch(fc=operon_color(o), ec="0.1", label=f"operon {o}"))
+    if len(hidden_operons) > 10:
+        handles.append(Patch(fc="white", ec="white", label=f"+{len(hidden_operons) - 10} more"))
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, 0.0),
+        ncol=min(len(handles), 6),
+        fontsize=7,
+        frameon=False,
     )
-    if legend:
-        handles: list[Any] = [
-            Line2D([], [], color=POSITIVE_COLOR, lw=2, label="w > 0"),
-            Line2D([], [], color=NEGATIVE_COLOR, lw=2, label="w < 0"),
-            Line2D([], [], color="0.4", lw=1.5, ls=(0, (3, 2)), label="delayed (recurrent)"),
-            Patch(fc="white", ec="0.3", label="input"),
-            Patch(fc="0.45", ec="0.1", label="output"),
-        ]
-        hidden_ops = sorted({operon[n] for n in pos if role[n] == ROLE_HIDDEN})
-        for o in hidden_ops[:10]:
-            handles.append(Patch(fc=operon_color(o), ec="0.1", label=f"operon {o}"))
-        if len(hidden_ops) > 10:
-            handles.append(Patch(fc="white", ec="white", label=f"+{len(hidden_ops) - 10} more"))
-        ax.legend(
-            handles=handles,
-            loc="upper center",
-            bbox_to_anchor=(0.5, 0.0),
-            ncol=min(len(handles), 6),
-            fontsize=7,
-            frameon=False,
-        )
-    return ax

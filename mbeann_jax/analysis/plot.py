@@ -1,28 +1,16 @@
 """Figures of runs, the way the paper presents them (matplotlib).
 
-* :func:`plot_fitness`: best fitness per generation, mean line and mean +/- std band over the
-  trials of each algorithm (the paper's Figs. 4, 7, 10);
-* :func:`plot_topology`: the topology size of each generation's best individual (hidden nodes,
-  links or operons), mean +/- std over trials (Figs. 5, 8, 11);
-* :func:`plot_final`: the best fitness of the final generation of every trial, a box plot with
-  the trials as jittered points on top (Figs. 6, 9, 12);
-* :func:`plot_fitness_by_env_steps`: best-ever fitness against the environment steps spent,
-  mean +/- std over trials (not in the paper): the fair axis for comparing algorithms whose
-  generations cost different numbers of steps, such as the OpenAI-ES baseline (same budget,
-  more and shorter generations) or Hopper runs whose episodes lengthen;
+:func:`plot_fitness` (best fitness per generation, Figs. 4, 7, 10), :func:`plot_topology` (the
+best individual's size, Figs. 5, 8, 11) and :func:`plot_final` (final best fitness per trial,
+Figs. 6, 9, 12), each as mean +/- std (``ddof=0``) over trials; :func:`plot_fitness_by_env_steps`
+puts best-ever fitness against the env steps spent, the fair axis for algorithms whose
+generations cost different numbers of steps (the OpenAI-ES baseline).
 
-One genome's drawing is :func:`mbeann_jax.analysis.network_plot.draw_network`.
-
-The run arguments (``runs``) accept, interchangeably: a sequence of run directories or
-:class:`~mbeann_jax.formats.history_io.RunData` (each labelled with its algorithm, several runs of
-one algorithm are pooled), or a mapping ``label -> history`` where a history is a loaded
-``history.csv`` dict, a ``RunData``, the ``History`` returned by ``mbeann_jax.run``, a run
-directory, or a list of those (pooled). A single history dict or ``History`` is accepted too
-(labelled ``"run"``).
-
-The standard deviation is the population standard deviation over trials (``ddof=0``).
-
-When there is no display (and no Jupyter kernel) the Agg backend is selected at import.
+The ``runs`` argument is a sequence of run directories or
+:class:`~mbeann_jax.formats.history_io.RunData` (labelled by algorithm; runs of one algorithm
+are pooled), or a mapping ``label -> history`` (a ``history.csv`` dict, a ``RunData``, a
+``History``, a run directory, or a list of those), or one history (labelled ``"run"``). Without
+a display (and outside Jupyter) importing this module selects the Agg backend.
 
 Example:
     >>> fig, axes = plt.subplots(1, 3, figsize=(15, 4))          # doctest: +SKIP
@@ -281,29 +269,28 @@ def plot_curves(
         The axes.
     """
     ax = _new_ax(ax)
-    for i, (label, s) in enumerate(curve_stats(runs, column).items()):
-        color = color_of(label, i)
-        n_max = int(s["n"].max()) if s["n"].size else 0
-        ax.plot(
-            s["generation"], s["mean"], color=color, lw=1.6, label=f"{label_of(label)} ({n_max})"
-        )
-        if band:
-            ax.fill_between(
-                s["generation"],
-                s["mean"] - s["std"],
-                s["mean"] + s["std"],
-                color=color,
-                alpha=0.2,
-                lw=0,
-            )
+    _mean_lines(ax, curve_stats(runs, column), "generation", band, title)
     ax.set_xlabel("generation")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel(ylabel or column)
+    return ax
+
+
+def _mean_lines(
+    ax: Axes, curves: Mapping[str, Mapping[str, np.ndarray]], x: str, band: bool, title: str | None
+) -> None:
+    """One mean line per algorithm (legend: its trials), a +/- std band, grid and title."""
+    for i, (label, c) in enumerate(curves.items()):
+        color = color_of(label, i)
+        n_max = int(c["n"].max()) if c["n"].size else 0
+        ax.plot(c[x], c["mean"], color=color, lw=1.6, label=f"{label_of(label)} ({n_max})")
+        if band:
+            lo, hi = c["mean"] - c["std"], c["mean"] + c["std"]
+            ax.fill_between(c[x], lo, hi, color=color, alpha=0.2, lw=0)
     if title:
         ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small", title="algorithm (trials)", title_fontsize="small")
-    return ax
 
 
 def env_step_curves(
@@ -376,19 +363,9 @@ def plot_fitness_by_env_steps(
         The axes.
     """
     ax = _new_ax(ax)
-    for i, (label, c) in enumerate(env_step_curves(runs).items()):
-        color = color_of(label, i)
-        n_max = int(c["n"].max()) if c["n"].size else 0
-        ax.plot(c["steps"], c["mean"], color=color, lw=1.6, label=f"{label_of(label)} ({n_max})")
-        if band:
-            lo, hi = c["mean"] - c["std"], c["mean"] + c["std"]
-            ax.fill_between(c["steps"], lo, hi, color=color, alpha=0.2, lw=0)
+    _mean_lines(ax, env_step_curves(runs), "steps", band, title)
     ax.set_xlabel("environment steps per trial")
     ax.set_ylabel("best fitness so far")
-    if title:
-        ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize="small", title="algorithm (trials)", title_fontsize="small")
     return ax
 
 

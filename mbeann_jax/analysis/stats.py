@@ -1,23 +1,11 @@
 """Two-sided Mann-Whitney U tests between algorithms, with Bonferroni correction.
 
-The paper compares the final best fitness of the algorithms (30 trials each) with two-sided
-Mann-Whitney U tests between every pair of algorithms, Bonferroni-corrected at alpha = 0.05.
-The test itself is ``scipy.stats.mannwhitneyu(x, y, alternative="two-sided", method=...)``:
-
-* ``U1`` is the statistic of the first sample: ``R1 - n1 (n1 + 1) / 2`` with ``R1`` the sum of
-  the first sample's ranks in the pooled data (tied values get the average rank);
-* ``method="exact"``: the exact null distribution of U (not corrected for ties);
-* ``method="asymptotic"``: the normal approximation with the tie-corrected variance
-  ``n1 n2 / 12 ((n + 1) - sum(t^3 - t) / (n (n - 1)))`` and a continuity correction of 1/2;
-* ``method="auto"`` (the default) is scipy's choice, made here so that each row can name its
-  method: exact when one sample has at most 8 values and there are no ties, asymptotic
-  otherwise.
-
-When every value is tied the p-value is 1 (scipy gives NaN, 0 / 0, without the continuity
-correction). This module adds the pairwise table, the Bonferroni correction and the markdown.
-
-Bonferroni: with ``k`` algorithms there are ``m = k (k - 1) / 2`` pairs; each pair's corrected
-p-value is ``min(1, m p)`` and the difference is significant when it is below ``alpha``.
+The paper compares the algorithms' final best fitness with two-sided Mann-Whitney U tests
+between every pair, Bonferroni-corrected at alpha = 0.05. :func:`mann_whitney_u` is
+``scipy.stats.mannwhitneyu`` with its ``method="auto"`` resolved here, so that each row names
+its method, and a p-value of 1 when every value is tied; :func:`pairwise_mann_whitney` builds
+the table and :func:`to_markdown` renders it (``docs/architecture.md``, "Experiments and
+reports", gives the test's details).
 
 Example:
     >>> r = mann_whitney_u([19, 22, 16, 29, 24], [20, 11, 17, 12])
