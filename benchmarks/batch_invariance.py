@@ -1,21 +1,13 @@
 """Does an episode's return depend on the other episodes of its MJX batch?
 
-``run_together`` and ``experiment`` put several runs' episodes in one evaluator call. The
-network is padding-invariant and the batch is padded to whole SIMD lanes, so on the toy task an
-episode's return is bitwise the same in any batch (tested). This script measures whether that
-holds for a MuJoCo task: ten fixed networks (OpenAI-ES's fixed topology, random parameters)
-with fixed reset seeds are evaluated
-
-* alone (the reference),
-* with ``k`` other episodes after them (their positions unchanged), and
-* with ``k`` other episodes before them (every position shifted by ``k``),
-
-for several ``k``, so that the padded batch size stays the same or grows. It prints the largest
-absolute difference of the ten returns from the reference in each case, and writes the table
-to ``benchmarks/results/batch_invariance_<device>.json`` (each row with the physics it
-stepped: ``machine_info.physics_of``). A 0 everywhere means batches do not
-change results; anything else is float rounding that depends on the batch, which the chaotic
-dynamics amplify over a long episode.
+``run_together`` and ``experiment`` put several runs' episodes in one evaluator call. This
+script evaluates ten fixed networks (OpenAI-ES's fixed topology, random parameters) with fixed
+reset seeds alone (the reference), with ``k`` other episodes after them (positions unchanged)
+and with ``k`` before them (every position shifted by ``k``), for several ``k``, and prints the
+largest absolute difference of the ten returns from the reference in each case (0 everywhere:
+batches do not change results). The table goes to
+``benchmarks/results/batch_invariance_<device>.json``, each row with the physics it stepped
+(``machine_info.physics_of``).
 
 Example::
 

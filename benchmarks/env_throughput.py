@@ -1,34 +1,24 @@
-"""Environment throughput: MJX batched rollouts, JAX vs MuJoCo Warp physics, beside Gymnasium
-and native MuJoCo.
+"""Environment throughput: batched MJX rollouts (JAX and Warp physics), Gymnasium, native MuJoCo.
 
-For each task, solver setting, batch size and physics implementation (`impl`: "jax", MJX's
-JAX physics; "warp", MuJoCo Warp through XLA FFI, `envs.make(task, impl="warp")`) it compiles
-one batched rollout (`vmap(env.step)` inside `lax.scan`, open-loop sinusoidal actions, no
-policy cost), times the compile separately, then times `repeats` runs after a warm-up
-(`block_until_ready`; Warp builds or loads its kernels in the first run, reported as
-`first_run_s`), and reports env-steps/s. The two implementations of one configuration run
-side by side in one process, on the same device, and the table gives Warp's speed-up. Beside
-them, on the same machine: `gymnasium.make(task)` stepped in one process (the per-core
-baseline) and native MuJoCo in float64 (`envs.native.NativeBatchEnv` on
-`mujoco.batch.Batch`, one thread per core unless told otherwise).
+For each task, solver setting, batch size and physics implementation (``impl``: "jax" or
+"warp") it compiles one batched rollout (``vmap(env.step)`` inside ``lax.scan``, open-loop
+sinusoidal actions, no policy, no resets), times the compile apart, then times ``repeats`` runs
+after a warm-up (Warp's first run, which builds or loads its kernels, is ``first_run_s``) and
+reports env-steps/s; the two implementations of one configuration run side by side on the same
+device. Beside them: ``gymnasium.make(task)`` in one process and native MuJoCo in float64
+(``envs.native.NativeBatchEnv``). ``--warp-on-overflow terminate`` times Warp without its
+per-step overflow check. Every row names the physics it stepped (``machine_info.physics_of``).
+Results go to ``benchmarks/results/env_throughput_<device>.json`` and the table beside it
+(``.md``; ``--out`` names the JSON). ``benchmarks/README.md`` describes the method.
 
-Episodes are not reset inside the rollout: Hopper and Walker2d keep stepping after a fall,
-which costs the same physics. Every row names the physics it stepped (`physics`: "jax",
-"warp" or "mujoco"; `solver_iterations`, `ls_iterations`, `precision`, read from the stepped
-env by `machine_info.physics_of`). Results go to
-`benchmarks/results/env_throughput_<device>.json` and the table beside it,
-`env_throughput_<device>.md` (`--out` names the JSON; the table takes its name with `.md`).
+Example (CPU here, then on the GPU: JAX vs Warp, then Warp without the per-step check)::
 
-MuJoCo Warp checks every step for a buffer overflow behind a `lax.cond` (`on_overflow="raise"`,
-the env's default); `--warp-on-overflow terminate` times Warp without that check.
-
-Example (CPU here, then on the GPU: JAX vs Warp, then Warp without the per-step check):
     python benchmarks/env_throughput.py --batch-sizes 16,64 --steps 100
-    python benchmarks/env_throughput.py --impls jax,warp --batch-sizes 1024,4096,16384,65536 \\
-        --steps 100 --solvers 4/8 --repeats 2 --gym-steps 0 --native-steps 0 \\
+    python benchmarks/env_throughput.py --impls jax,warp --batch-sizes 1024,4096,16384,65536 \
+        --steps 100 --solvers 4/8 --repeats 2 --gym-steps 0 --native-steps 0 \
         --out benchmarks/results/env_throughput_gpu_physics.json
-    python benchmarks/env_throughput.py --impls warp --warp-on-overflow terminate \\
-        --batch-sizes 1024,4096,16384,65536 --steps 100 --solvers 4/8 --repeats 2 \\
+    python benchmarks/env_throughput.py --impls warp --warp-on-overflow terminate \
+        --batch-sizes 1024,4096,16384,65536 --steps 100 --solvers 4/8 --repeats 2 \
         --gym-steps 0 --native-steps 0 --out benchmarks/results/env_throughput_gpu_warp_nocheck.json
 """
 

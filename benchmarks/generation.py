@@ -1,52 +1,27 @@
 """Wall time per generation and its breakdown, against a bare-MJX rollout ceiling.
 
-For each task and number of trials, runs a few generations of the real run loop
-(``evolution.run_generation``: host RNG draws, transform, one batched device
-evaluation, normalizer update, selection and mutation) and reports, per generation after the
-first (which also compiles):
-
-* wall seconds, device evaluation, host (selection + mutation + bookkeeping), transfer
-  (transform + copies) and compile seconds, and the host share of the wall time;
-* env-steps/s of the evaluation;
-* the ceiling: a bare MJX rollout of the same batch (``vmap`` of ``env.step`` with zero
-  actions, ``lax.scan`` over the same number of steps, no network, no bookkeeping), and the
-  evaluation's fraction of its env-steps/s.
-
-Physics: ``--physics jax,warp`` (the default) runs every case on the MJX backend with MJX's
-JAX physics and with MuJoCo Warp (``config.physics``, ``envs.make(..., impl="warp")``), one
-after the other in the same process on the same device, each with its own compile time; the
-table puts them side by side with Warp's speed-up. ``--physics none`` runs each case once with
-the config's backend instead (``"auto"``: native MuJoCo on a CPU). The toy task has no Warp
-physics (skipped), and neither has a device sweep (``--devices``: JAX only).
-
-Paper settings by default: HalfCheetah-v5 population 200 (1 and 30 trials), Hopper-v5
-population 500, 1000 steps. Shrink with ``--trials``, ``--population``, ``--steps``,
-``--generations``. Writes ``benchmarks/results/generation_<device>.json`` and its table
-beside it (``.md``); each case names the physics it stepped (``physics``: ``"jax"``,
-``"warp"`` or, on the native backend, ``"mujoco"``; ``solver_iterations``,
-``ls_iterations``, ``precision``: ``machine_info.physics_of``).
-
-Joint batches: ``--algorithms mbeann,in-mbeann,split-mbeann,split-mbeann-2`` times one
-generation of all the listed algorithms evaluated in one batch (``run_generations_together``,
-as ``experiment`` runs them): the batch is ``algorithms x trials x population``. The default
-is SPLIT-MBEANN alone.
-
-Device sweep: ``--devices 1,2,4`` runs every case once per device count d with
-``config.devices = d`` on the MJX backend (the batch sharded over d devices,
-``docs/scaling.md``) and records, per d, the evaluation throughput and the scaling
-efficiency ``rate_d / (d * rate_1)`` against the 1-device run of the same case (1.0: perfect
-scaling), for the evaluation's env-steps/s and for whole generations per second. The bare
-rollout ceiling is timed once per case, on one device.
+For each task and number of trials it runs a few generations of the real run loop
+(``evolution.run_generation``) and reports, per generation after the first (which compiles):
+wall, device evaluation, host (selection, mutation, bookkeeping), transfer and compile seconds,
+the host share of the wall time, the evaluation's env-steps/s, and its fraction of a bare MJX
+rollout of the same batch (zero actions, no network). ``--physics jax,warp`` (the default) runs
+every case with MJX's JAX physics and with MuJoCo Warp side by side; ``--physics none`` once
+with the config's backend. ``--algorithms`` times the listed algorithms evaluated in one joint
+batch (as ``experiment`` runs them); ``--devices 1,2,4`` sweeps the device count and records
+the scaling efficiency ``rate_d / (d * rate_1)`` (``docs/scaling.md``). Paper settings by
+default; shrink with ``--trials``, ``--population``, ``--steps``, ``--generations``. Writes
+``benchmarks/results/generation_<device>.json`` and its table (``.md``); each case names the
+physics it stepped (``machine_info.physics_of``).
 
 Example::
 
-    python benchmarks/generation.py --tasks HalfCheetah-v5 --trials 1,2 --population 20 \\
+    python benchmarks/generation.py --tasks HalfCheetah-v5 --trials 1,2 --population 20 \
         --steps 100 --generations 3
     # GPU: the paper's joint HalfCheetah batch (4 algorithms x 30 trials x 200), JAX vs Warp
-    python benchmarks/generation.py --tasks HalfCheetah-v5 --trials 30 \\
-        --algorithms mbeann,in-mbeann,split-mbeann,split-mbeann-2 --generations 3 \\
+    python benchmarks/generation.py --tasks HalfCheetah-v5 --trials 30 \
+        --algorithms mbeann,in-mbeann,split-mbeann,split-mbeann-2 --generations 3 \
         --physics jax,warp --tag joint_physics
-    XLA_FLAGS=--xla_force_host_platform_device_count=4 python benchmarks/generation.py \\
+    XLA_FLAGS=--xla_force_host_platform_device_count=4 python benchmarks/generation.py \
         --tasks PointReach-v0 --trials 4 --population 32 --steps 100 --devices 1,2,4
 """
 

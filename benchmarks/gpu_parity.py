@@ -1,19 +1,16 @@
 """One-step parity of the MJX tasks with Gymnasium on whatever device JAX has (a GPU above all).
 
-The CPU parity tests cannot show what an accelerator's arithmetic does to the physics (on
-NVIDIA GPUs, for instance, JAX's default float32 matrix products are TF32). For each task and
-physics implementation this steps the env once from several hundred states along real
-Gymnasium episodes (`envs.parity.collect_transitions`: consecutive states of random,
-out-of-range, sinusoidal and bang-bang episodes, states whose step makes or breaks a contact,
-and the task's known hard states) in one vmapped call, and compares with Gymnasium stepped
-from the same states: the worst absolute error of the state (qpos, qvel) after the step, of the
-forward reward term, of the reward, and the termination mismatches. The bar is the CPU parity
-tests': reward error <= 1e-4, no termination mismatch (`--check` exits 1 otherwise).
+The CPU parity tests cannot show what an accelerator's arithmetic does to the physics. For each
+task and physics implementation this steps the env once, in one vmapped call, from the states
+of ``envs.parity.collect_transitions`` (real Gymnasium episodes, contact changes, the task's
+hard states) and compares with Gymnasium stepped from the same states: the worst error of the
+state after the step, of the forward reward term and of the reward, and the termination
+mismatches. The bar is the CPU parity tests' (reward error <= 1e-4, no termination mismatch;
+``--check`` exits 1 otherwise). Results go to ``benchmarks/results/gpu_parity_<device>.json``
+(``--out`` names another) and a table beside it (``.md``).
 
-Results go to `benchmarks/results/gpu_parity_<device>.json` (`--out` names another) and a
-table beside it (`.md`).
+Example::
 
-Example:
     python benchmarks/gpu_parity.py --states 300 --contact-states 100 --check
 """
 

@@ -1,19 +1,11 @@
 """Host-side cost per generation: mutating genomes and compiling them into a Population.
 
-Genomes are first grown by ``generations`` rounds of the paper's mutations (p_node 0.03,
-p_link 0.3 per operon) so that they have the sizes seen in the paper's runs (tens of hidden
-nodes, a few hundred links); the base population is then tiled to each measured size.
-Timed, on one core, with several repeats (median and best reported):
-
-* ``mutate_population`` of every genome with topology mutations (conventional MBEANN), and
-  with SPLIT-MBEANN's half topology / half parameter-only mask;
-* ``transform`` of the children (numpy, host);
-* ``jax.device_put`` of the compiled population (to the default JAX device).
-
-Wall-clock and process CPU time are both recorded: on a machine that other processes load, the
-CPU time is the better measure of the code's own cost; the load average is recorded with the
-results. No environment is stepped: the record's physics fields (``machine_info.NO_PHYSICS``)
-are null.
+Genomes are grown by ``generations`` rounds of the paper's mutations to the sizes of the paper's
+runs and tiled to each measured population size; then ``mutate_population`` (all with topology
+mutations, and with SPLIT-MBEANN's half mask), ``transform`` and ``jax.device_put`` of the
+compiled population are timed on one core, several repeats (median and best), in wall-clock and
+process CPU time (the better measure on a loaded machine; the load average is recorded). No
+environment is stepped: the record's physics fields (``machine_info.NO_PHYSICS``) are null.
 
 Usage::
 

@@ -1,37 +1,19 @@
 """Lockstep batch against the episode queue, on episodes of realistic, mixed lengths.
 
-Hopper-v5 and Walker2d-v5 episodes end when the robot falls: in one generation some end
-after 20 steps and some run 1000. A lockstep batch steps every episode until the longest has
-ended; the episode queue steps only S slots and hands a slot whose episode ended the next
-episode of the queue. This script measures both side by side, through the evaluator a run
-uses (``MJXEvaluator``, ``EvalSpec.slots``: ``slots`` >= the batch is the lockstep batch, fewer
-the queue), on the same networks, reset seeds and device:
+Hopper-v5 and Walker2d-v5 episodes end when the robot falls, some after 20 steps, some after
+1000. Through the evaluator a run uses (``MJXEvaluator``; ``EvalSpec.slots`` >= the batch is the
+lockstep batch, fewer the queue), on the same networks, reset seeds and device, this measures
+both on ``initial`` genomes (a run's generation 0: nearly every episode falls early) and on
+``evolved`` ones (the best-ever champions of the committed pilot records,
+``docs/results/cpu_<task>/record``, with their normalizers and clips: 20 to 1000 steps).
 
-* ``initial``: genomes as a run's generation 0 has them (``Genome.initial``, identity
-  normalizer, no input clip): nearly every Hopper and Walker2d episode falls within a few
-  dozen steps;
-* ``evolved``: the best-ever champions of every trial of the four MBEANN algorithms in the
-  committed pilot records (``docs/results/cpu_<task>/record``), each with its own normalizer
-  and input clip, tiled over the batch with distinct reset seeds: episodes from 20 to 1000
-  steps, as in a run's later generations.
-
-Both sets are compiled at one capacity (the larger set's bucket), so a (task, evaluator) pair
-compiles one program. For each (task, set, evaluator, slots) it reports the env steps the
-episodes took per second (``taken_env_steps_per_s``), the env steps the device computed per
-second (``executed_env_steps_per_s``: lockstep, the padded batch x the steps its loop ran;
-queue, S x the steps its loop ran), their ratio, and the compile time apart. The timed figure
-is the fastest of ``--repeats`` calls' rollout seconds (reset included; host transfers not; the
-first call compiles its program ahead of time, outside its rollout seconds). The queue's
-per-episode results are checked against the lockstep's: lengths and divergence flags, returns
-to float32 rounding (MJX's kernels round an episode by its position in the batch, and the
-chaotic physics can amplify that over an episode; the share of equal lengths and the largest
-return difference are reported).
-
-Writes ``benchmarks/results/mixed_lengths_<tag>.json`` (``rows`` of ``{task, set, evaluator,
-slots, episodes, taken_env_steps_per_s, executed_env_steps_per_s, physics, solver_iterations,
-ls_iterations, precision, ...}``, the physics read from the evaluator's env by
-``machine_info.physics_of``) and ``.md``, both
-rewritten after every row, so a run stopped part-way (a time limit) keeps the rows it measured.
+For each (task, set, evaluator, slots) it reports the env steps taken and executed per second
+(``taken_env_steps_per_s``, ``executed_env_steps_per_s``), their ratio and the compile time
+apart (the timed figure is the fastest of ``--repeats`` calls), and checks the queue's
+episodes against the lockstep's (lengths, divergence, returns to float32 rounding). Writes
+``benchmarks/results/mixed_lengths_<tag>.json`` (``rows`` of ``{task, set, evaluator, slots,
+episodes, taken_env_steps_per_s, executed_env_steps_per_s, physics, ...}``) and ``.md``, both
+rewritten after every row, so a run stopped part-way keeps what it measured.
 
 Run (GPU, the four algorithms' joint batch of Hopper's paper settings)::
 

@@ -1,26 +1,15 @@
 """Env-steps/s of the native MuJoCo evaluator vs the pyMBEANN way vs MJX, on the CPU.
 
-For each task, one population of grown genomes (hidden nodes, recurrent links) and one set of
-reset seeds is evaluated, one episode per genome, by:
-
-* ``native[<threads>t]``: ``mbeann_jax.evaluation.native.NativeEvaluator``
-  (``backend="mujoco"``, the float64 ``phenotype.HostNetwork``) on one thread and on all
-  cores;
-* ``reference[1p]`` and ``reference[<n>p]``: the pyMBEANN way (``benchmarks/reference_way.py``):
-  one genome at a time, dense numpy network, ``gymnasium.make`` step loop, in this process and
-  over a ``multiprocessing.Pool`` of all cores (pool start-up excluded, reported apart);
-* ``mjx[B]``: the engine's MJX evaluator on the CPU (float32, its default solver settings) at a
-  small batch, compile excluded (the first call compiles; the second is timed).
-
-Throughput is env-steps/s: the environment steps the method took (episodes end early on
-termination, so Hopper and Walker2d episodes are shorter) over the wall time of the call; on a
-shared machine, also env-steps per CPU-second (all threads of this process, plus the pool
-workers' CPU time), which the load of other processes disturbs much less. The
-methods are timed round-robin ``repeats`` times (a change of the machine's load then hits them
-alike) and each one's best time is kept; the load average is recorded. Results go to a table
-on stdout and to ``benchmarks/results/native_throughput_cpu.json`` with the machine, versions
-and sizes; every row names the physics it stepped (``physics``, ``solver_iterations``,
-``ls_iterations``, ``precision``: ``machine_info.physics_of``).
+For each task one population of grown genomes and one set of reset seeds is evaluated, one
+episode per genome, by ``native[<threads>t]`` (``NativeEvaluator``, ``backend="mujoco"``, on
+one thread and on all cores), ``reference[1p]`` / ``reference[<n>p]`` (the pyMBEANN way of
+``benchmarks/reference_way.py``, in this process and over a ``multiprocessing.Pool``, pool
+start-up apart) and ``mjx[B]`` (the MJX evaluator on the CPU at a small batch, compile
+excluded). Throughput is the env steps taken over the wall time of the call, and per
+CPU-second (this process's threads and the pool workers); the methods are timed round-robin
+``repeats`` times, each one's best kept, with the load average recorded. Results go to a table
+on stdout and to ``benchmarks/results/native_throughput_cpu.json``; every row names the
+physics it stepped (``machine_info.physics_of``).
 
 Run: ``python benchmarks/native_throughput.py [--population 64] [--max-steps 1000]``.
 """

@@ -1,21 +1,14 @@
 """The pyMBEANN way of evaluating a population: the CPU baseline our backends must beat.
 
-One genome at a time, as the paper's reference implementation pyMBEANN does it, but written
-efficiently: per episode, a dense ``(n_nodes, n_nodes)`` float64 matrix is built once from the
-genome's links (pyMBEANN rebuilds it on every network call), then each step runs the
-two-phase update with two numpy mat-vec products (hidden rows, then output rows) and steps a
-real ``gymnasium.make(task)`` environment. :func:`evaluate_serial` runs the episodes in this
-process; :func:`evaluate_pool` spreads them over a ``multiprocessing.Pool`` of all cores, one
-Gymnasium environment per worker, as pyMBEANN does.
-
-Episode rules are those of the project's evaluators (``mbeann_jax.evaluation.mjx``): node values 0
-at the start, network input ``clip((obs - mean) / std, -5, 5)`` (or the raw observation without
-a normalizer), action ``2 y - 1``, episode ``k`` reset with ``env.reset(seed=seeds[k])``, ending
-at termination or after ``max_steps`` steps.
-
-This module is a baseline, kept independent of the library's network code on purpose (it reads
-only the genome's flat arrays). Used by ``benchmarks/native_throughput.py`` and reusable by
-other throughput benchmarks.
+One genome at a time, as pyMBEANN does it, but written efficiently: a dense ``(n_nodes,
+n_nodes)`` float64 matrix built once per episode from the genome's links, the two-phase update
+as two numpy mat-vec products per step, and a real ``gymnasium.make(task)`` environment.
+:func:`evaluate_serial` runs the episodes in this process, :func:`evaluate_pool` over a
+``multiprocessing.Pool`` of all cores (one environment per worker). The episode rules are the
+library's evaluators' (node values 0 at the start, input ``clip((obs - mean) / std, -5, 5)``
+or the raw observation, action ``2 y - 1``, episode ``k`` reset with ``seed=seeds[k]``), but the
+code is kept independent of the library's network code on purpose (it reads only the genome's
+flat arrays).
 
 Example:
     >>> returns, lengths = evaluate_serial("Hopper-v5", genomes, seeds, 1000)  # doctest: +SKIP

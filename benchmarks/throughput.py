@@ -1,50 +1,23 @@
 """Throughput of mbeann_jax against what a user runs today, measured side by side.
 
-For each task at the paper's settings (``presets.paper``; SPLIT-MBEANN with OpenAI-ES input
-normalization), ``distinct_genomes`` realistic genomes are grown by ``grow_generations`` rounds
-of the paper's mutations (``host_ops.grow_population``, no selection; 150 rounds give about 15
-hidden nodes and 230 links), tiled to the population and over K trials (the trials differ in
-their reset seeds). Then:
+For each task at the paper's settings (``presets.paper``, SPLIT-MBEANN) ``distinct_genomes``
+genomes are grown by ``grow_generations`` rounds of the paper's mutations and tiled over the
+population and K trials. Then, on the same machine:
 
-1. ``mjx`` (ours): one generation of ``evolution.run_generation`` with the MJX evaluator on the
-   default JAX device, for every K of ``trials`` (batch B = K x population), as a lockstep
-   batch (``slots`` >= B; the episode queue is ``benchmarks/mixed_lengths.py``'s subject).
-   The programs are compiled ahead of time (reported apart) and executed once with
-   ``max_steps=1`` as a warm-up; each timed repeat starts from the same genomes. Reported:
-   genome-episodes/s = B / (rollout + transfer seconds), env-steps/s = (steps the episodes
-   took) / the same seconds, and the measured end-to-end seconds of the generation (host
-   bookkeeping, compile of the population into arrays, evaluation, selection and mutation of
-   the next generation).
-2. ``ceiling``: a bare MJX rollout of the same B and task (``build_ceiling``): the same reset
-   program, then ``steps_run`` vmapped ``env.step`` calls with a zero-cost open-loop policy,
-   timed twice: zero actions and a fixed table of 16 random actions per episode, cycled (the
-   solver's work depends on the actions); the faster is the ceiling. ``steps_run`` is the
-   number of steps our early-exit loop executed, so both execute exactly B x steps_run env
-   steps (MJX steps every lane, ended episodes included). **Fraction of the ceiling** =
-   ceiling seconds / our rollout seconds (device time, the reset included, transfers
-   excluded, in both), i.e. our executed env-steps/s over the ceiling's.
-3. ``reference[1p]`` / ``reference[<n>p]``: the pyMBEANN way (``benchmarks/reference_way.py``,
-   one genome at a time, dense float64 numpy network, ``gymnasium.make`` env) in one process
-   and over a ``multiprocessing`` pool of every core, on a subset of
-   ``reference_genomes`` genomes taken evenly from the population (same normalization rule).
-   Its cost is proportional to the env steps taken, so a generation's time is **extrapolated**:
-   seconds per env step of the subset x env steps of the full batch (ours, same genomes).
-4. ``native``: ``backend="mujoco"`` (``NativeEvaluator``, float64 native MuJoCo on every core),
-   one generation of ``run_generation`` at the smallest K of ``native_trials``; larger K are
-   extrapolated linearly in the number of genomes (marked).
-5. Projections of the paper's experiments (4 algorithms x 30 trials x generations, population,
-   1000-step episodes): ours runs one algorithm's 30 trials as one batch (K = 30). Hopper and
-   Walker2d terminate early, so two length scenarios are given: ``measured`` (the episode
-   lengths of the benchmark genomes, which fall early: a lower bound of a real run's cost) and
-   ``full`` (every episode 1000 steps: the upper bound; MJX pays it as soon as one episode in
-   the batch survives, the others only for the steps really taken). Runs at reduced sizes are
-   scaled linearly to the paper's sizes and marked ``scaled``.
+1. ``mjx``: one generation of ``evolution.run_generation`` with the MJX evaluator for every K of
+   ``trials`` (a lockstep batch of K x population), compiled ahead of time: genome-episodes/s,
+   env-steps/s and the end-to-end seconds of the generation;
+2. ``ceiling``: a bare MJX rollout of the same batch with a zero-cost open-loop policy, for the
+   same number of loop steps; our fraction of it;
+3. ``reference[1p]`` / ``reference[<n>p]``: the pyMBEANN way (``benchmarks/reference_way.py``)
+   in one process and over a pool, on a subset of genomes, extrapolated per env step;
+4. ``native``: ``backend="mujoco"`` on every core at the smallest K of ``native_trials``;
+5. projections of the paper's experiments (``measured`` and ``full``-length episodes).
 
-Everything is written to ``benchmarks/results/throughput_<tag>.json`` (after every
-measurement, so an interrupted run keeps its results) and ``throughput_<tag>.md``, with the
-device kind, CPU, versions, load average, the exact command and, per task, the physics each
-way stepped (``physics``: ``{"mjx" | "reference" | "native": machine_info.physics_of(...)}``,
-each with its physics implementation, solver and line-search iterations and precision).
+``benchmarks/README.md`` ("throughput.py") defines every figure. Everything is written to
+``benchmarks/results/throughput_<tag>.json`` (after every measurement, so an interrupted run
+keeps its results) and ``throughput_<tag>.md``, with the device, CPU, versions, load average,
+the exact command and, per task, the physics each way stepped (``machine_info.physics_of``).
 
 Run (GPU, paper sizes)::
 

@@ -1,31 +1,19 @@
 """Contact and constraint counts per world: the measurement behind the MuJoCo Warp capacities.
 
-MuJoCo Warp allocates fixed buffers: `nconmax` contacts and `njmax` constraint rows per world
-(`envs.mjx_env.WARP_CAPACITY`). This script measures how many the tasks actually use.
+MuJoCo Warp allocates fixed buffers per world, ``nconmax`` contacts and ``njmax`` constraint
+rows (``envs.mjx_env.WARP_CAPACITY``). C MuJoCo (float64, Gymnasium's model, the env's solver
+iterations) plays long episodes from Gymnasium's reset noise under several action families
+(uniform, held, bang-bang, sinusoids, beyond the control range, zero), falls not reset, and
+counts ``ncon`` and ``nefc`` after every physics step. ``chosen_capacity`` is twice the largest
+count, capped at ``geometric_bound`` (no state can exceed it) and never below the broadphase's
+pairs per world. With ``--warp`` the same runs on
+a smaller sample with MuJoCo Warp itself (one batch of worlds, capacities far above the
+counts), also counting the broadphase's candidate pairs, which share the contact buffer. Each
+count names the physics it stepped (``machine_info.physics_of``); results go to
+``benchmarks/results/warp_capacity.json``.
 
-C MuJoCo (float64, the model Gymnasium runs, the env's 4 / 8 solver iterations) plays long
-episodes from Gymnasium's reset noise with several action families and counts `ncon` and
-`nefc` after EVERY physics step (the capacity must hold at every physics step, not only at the
-environment steps). Episodes are not reset when Hopper or Walker2d fall: the bodies then lie
-and slide on the floor, which is where the counts peak, and a batched rollout keeps stepping
-such episodes. Action families: uniform in [-1, 1] every step, uniform held for 10 steps,
-bang-bang with random switching, sinusoids of random frequency and phase, uniform in [-3, 3]
-(clamped by MuJoCo: mostly full-range), and zero.
+Example::
 
-The chosen capacities (`chosen_capacity`): twice the largest count measured, capped at a
-geometric bound no state can exceed (`geometric_bound`: the filtered geom pairs, their
-colliders' contact counts, the pyramidal rows per contact and the joint limits).
-
-With `--warp`, the same is repeated on a smaller sample with MuJoCo Warp itself (float32,
-through `mujoco.mjx`, one batch of worlds), counting each world's contacts from the contact
-buffer's world ids and its `nefc`, with capacities far above the counts. The contact buffer
-also holds the broadphase's candidate pairs (MuJoCo Warp flags an overflow when their total
-exceeds it); per world they are bounded by the model's filtered geom pairs, also reported.
-
-Each count records the physics it stepped (`physics`: "mujoco" or "warp", `solver_iterations`,
-`ls_iterations`, `precision`: `machine_info.physics_of`).
-
-Example:
     python benchmarks/warp_capacity.py --episodes 20 --steps 1000 --warp
 """
 
