@@ -1,6 +1,6 @@
 """What a brax env of your own needs to run in the library's evaluators, added by a wrapper.
 
-The evaluators rely on a small episode contract (`envs.mjx_env`'s docstring): a flat
+The evaluators rely on a small episode contract (`docs/architecture.md`, "envs/"): a flat
 observation vector, `State.done` > 0 on termination, and `State.info["diverged"]` > 0 when the
 physics state became non-finite. The library's own tasks set all of it. A plain
 `brax.envs.base.Env` (stock brax envs included) has no divergence flag, so `adapt_env` wraps

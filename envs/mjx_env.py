@@ -2,41 +2,13 @@
 
 Each environment implements brax's interface (`brax.envs.base.Env`) with the MJX `Data` as
 `State.pipeline_state`, so brax's wrappers and trainers run on it unchanged. The MuJoCo model
-is Gymnasium's own XML from the installed gymnasium package, loaded once on the host; the task
-rules (observation, reward, health, reset noise) come from `envs.tasks`, shared with the native
-MuJoCo backend.
-
-Physics: `impl="jax"` (default) is MJX's JAX implementation; `impl="warp"` runs MuJoCo Warp's
-kernels through XLA FFI (mujoco-mjx's Warp implementation; the optional warp-lang package),
-float32 only, on an NVIDIA GPU or the CPU. Warp has fixed contact and constraint buffers per
-world (`WARP_CAPACITY`, measured per task); a step that overflows one raises
-`WarpCapacityError` (or, with `on_overflow="terminate"`, is treated as diverged), so its
-physics is never used. Its states are plain pytrees of batch-leading arrays like the JAX ones
-(see `_WarpPhysics`).
-
-Episode contract (what the evaluator relies on):
-    * `State.done` is 1.0 on TERMINATION only (unhealthy with `terminate_when_unhealthy`, or a
-      diverged physics state), never on truncation.
-    * `State.info["elapsed_steps"]` counts environment steps since reset and
-      `State.info["truncation"]` is 1.0 once `elapsed_steps >= max_episode_steps` (Gymnasium's
-      `TimeLimit`, which reports truncation even on a terminal step). Nothing stops or resets
-      the episode here: the evaluator owns the episode length. `info["steps"]` is left to
-      brax's `EpisodeWrapper`, which owns it: it adds `action_repeat` to `info["steps"]` after
-      each step and ends the episode at its `episode_length`, so an env that also advanced
-      that counter would end every wrapped episode at half its length. Under that wrapper its
-      own `truncation` replaces the one set here.
-    * `State.info["diverged"]` is 1.0 when the physics state went non-finite or huge (C MuJoCo's
-      "NaN, Inf or huge value" test: any |qpos|, |qvel| or |qacc| > 1e10), or the reward is not
-      finite (a non-finite action). MJX has no automatic
-      reset, so such a step is terminal, pays reward 0, reports zero metrics, and keeps the
-      previous observation (non-finite entries zeroed) and the previous physics state, so no
-      NaN ever leaks out.
-    * impl="warp" only: `State.info["overflow"]` is 1.0 on a step whose physics overflowed a
-      MuJoCo Warp buffer (with `on_overflow="terminate"`; that step also counts as diverged).
-    * `State.metrics` holds Gymnasium's info values (`x_position`, `x_velocity`,
-      `reward_forward`, `reward_ctrl`, and `reward_survive`, `z_distance_from_origin` for Hopper
-      and Walker2d) with the same keys after reset and after step (reset reports 0 for the
-      step-only values, as brax does).
+is Gymnasium's own XML; the task rules (observation, reward, health, reset noise) come from
+`envs.tasks`, shared with the native MuJoCo backend. `impl="jax"` (default) is MJX's JAX
+physics; `impl="warp"` runs MuJoCo Warp's kernels through XLA FFI (float32, fixed per-world
+buffers `WARP_CAPACITY`; a step that overflows one raises `WarpCapacityError` or, with
+`on_overflow="terminate"`, counts as diverged). The episode contract the evaluators rely on
+(`done` on termination only, `info["elapsed_steps"]`, `info["truncation"]`,
+`info["diverged"]`, the metrics) is in `docs/architecture.md` ("envs/").
 
 Example:
     >>> import jax
@@ -62,8 +34,17 @@ from .quiet import mujoco_warnings_to_log, output_to_log
 from .tasks import TaskRules, task_options
 
 with output_to_log("mujoco-mjx import"):  # its "Failed to import warp" line, without Warp
+    from brax import envs as brax_envs
     from brax.envs.base import Env, State
     from mujoco import mjx
+
+try:  # MJX internals (mujoco-mjx is pinned); without them, fall back to mjx.step
+    from mujoco.mjx._src import scan as _mjx_scan
+    from mujoco.mjx._src.forward import _RK4_A, _RK4_B, _advance, _integrate_pos
+
+    _rk4_internals = True
+except ImportError:  # pragma: no cover - a different mujoco-mjx
+    _rk4_internals = False
 
 __all__ = [
     "DEFAULT_LS_ITERATIONS",
@@ -79,12 +60,10 @@ __all__ = [
 ]
 
 # The default solver: 8 Newton / 8 line-search iterations (Gymnasium's model runs 100 / 50; both
-# stop once converged). Both physics then match Gymnasium to ~1e-5 in reward on the parity
-# states (tests/test_envs_parity.py, benchmarks/gpu_parity.py). 4 iterations stop some steps
-# short of convergence: a Walker2d state's reward 5.2e-3 off with MJX's JAX physics, a
-# HalfCheetah contact-onset state's (envs.parity.HARD_STATES) 1.2e-3 with MuJoCo Warp, whose
-# Newton solver needs 5 iterations there where C MuJoCo needs 2. Runs recorded before the
-# physics setting existed ran 4 (settings.base.LEGACY_MJX_SOLVER_ITERATIONS).
+# stop once converged), with which both physics pass the parity bars against Gymnasium
+# (tests/test_envs_parity.py, benchmarks/gpu_parity.py) where 4 stop some steps short of
+# convergence (envs.parity.HARD_STATES). Runs recorded before the physics setting existed ran 4
+# (settings.base.LEGACY_MJX_SOLVER_ITERATIONS).
 DEFAULT_SOLVER_ITERATIONS = 8
 DEFAULT_LS_ITERATIONS = 8
 # C MuJoCo's mjMAXVAL: a |qpos|, |qvel| or |qacc| above it counts as a diverged simulation.
@@ -111,16 +90,10 @@ _ON_OVERFLOW = ("raise", "terminate")
 # copies through staging buffers, "jax" leaves the capture to XLA, "none" launches kernels.
 GRAPH_MODES = ("warp", "warp_staged", "jax", "none")
 
-# MuJoCo Warp's fixed buffers, per world: (nconmax contacts, njmax constraint rows).
-# benchmarks/warp_capacity.py (results/warp_capacity.json) measured the counts after every
-# physics step: C MuJoCo with the default 4 / 8 solver, 120 episodes of 1000 steps per task
-# from Gymnasium's reset noise under six action families, falls not reset (1.56 million
-# physics steps in all), and MuJoCo Warp itself on 48 worlds x 300 steps per task. Largest
-# counts, contacts / rows: HalfCheetah 7 / 29, Hopper 6 / 26, Walker2d 8 / 36. Chosen: twice
-# that, capped at the geometric bound no state can exceed (each collidable geom pair gives at
-# most 2 contacts of 4 pyramidal rows, or 1 row at condim 1, plus one row per limited joint:
-# 16 / 70, 14 / 41, 14 / 62), and never below the broadphase's pairs per world (8, 7, 7),
-# which share the contact buffer. An overflow is still checked at every step (`on_overflow`).
+# MuJoCo Warp's fixed buffers, per world: (nconmax contacts, njmax constraint rows): twice the
+# largest counts benchmarks/warp_capacity.py measured, capped at the geometric bound and never
+# below the broadphase's pairs per world (docs/architecture.md, "envs/"). An overflow is still
+# checked at every step (`on_overflow`).
 WARP_CAPACITY = {
     "HalfCheetah-v5": (14, 58),
     "Hopper-v5": (12, 41),
@@ -209,36 +182,14 @@ class MjxLocomotionEnv(Env):
             )
         self.rules = TaskRules(name, **task_kwargs)
         self.spec = self.rules.spec
-        precision = "float32" if precision is None else precision
-        if precision not in _PRECISIONS:
-            raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
-        self.impl = "jax" if impl is None else impl
-        if self.impl not in IMPLS:
-            raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
         warp_only = {
             "nconmax": nconmax,
             "njmax": njmax,
             "on_overflow": on_overflow,
             "graph_mode": graph_mode,
         }
-        if self.impl != "warp" and any(v is not None for v in warp_only.values()):
-            given = ", ".join(k for k, v in warp_only.items() if v is not None)
-            raise ValueError(f"{given}: only for impl='warp' (MuJoCo Warp's buffers)")
-        if self.impl == "warp" and precision == "float64":
-            raise ValueError("impl='warp' runs in float32 only: use precision='float32'")
-        x64 = bool(jax.config.read("jax_enable_x64"))
-        if precision == "float64" and not x64:
-            raise ValueError(
-                "precision='float64' needs 64-bit JAX: set JAX_ENABLE_X64=1 before starting "
-                "Python, or call jax.config.update('jax_enable_x64', True) before making the env"
-            )
-        if precision == "float32" and x64:
-            raise ValueError(
-                "precision='float32' needs jax_enable_x64 off (MJX mixes float64 into float32 "
-                "physics when x64 is on): pass precision='float64', or disable x64"
-            )
-        self.precision = precision
-        self._dtype = jnp.float64 if precision == "float64" else jnp.float32
+        self.impl, self.precision = _impl_and_precision(impl, precision, warp_only)
+        self._dtype = jnp.float64 if self.precision == "float64" else jnp.float32
         self.solver_iterations = int(
             DEFAULT_SOLVER_ITERATIONS if solver_iterations is None else solver_iterations
         )
@@ -259,24 +210,7 @@ class MjxLocomotionEnv(Env):
         self.mj_model = mj_model
         self._warp: _WarpPhysics | None = None
         if self.impl == "warp":
-            default_con, default_jmax = WARP_CAPACITY[self.spec.name]
-            self.nconmax = int(default_con if nconmax is None else nconmax)
-            self.njmax = int(default_jmax if njmax is None else njmax)
-            if self.nconmax < 1 or self.njmax < 1:
-                raise ValueError(
-                    f"nconmax and njmax must be >= 1, got {self.nconmax} and {self.njmax}"
-                )
-            self.on_overflow = "raise" if on_overflow is None else on_overflow
-            if self.on_overflow not in _ON_OVERFLOW:
-                raise ValueError(f"on_overflow must be one of {_ON_OVERFLOW}, got {on_overflow!r}")
-            self.graph_mode = graph_mode
-            if graph_mode is not None and graph_mode not in GRAPH_MODES:
-                raise ValueError(f"graph_mode must be one of {GRAPH_MODES}, got {graph_mode!r}")
-            self._warp = _WarpPhysics(
-                self.spec.name, mj_model, self.nconmax, self.njmax, self.graph_mode
-            )
-            self.sys = self._warp.sys
-            self._data0 = self._warp.data0
+            self._put_warp(mj_model, nconmax, njmax, on_overflow, graph_mode)
         else:
             self.nconmax = self.njmax = None
             self.on_overflow = self.graph_mode = None
@@ -284,6 +218,30 @@ class MjxLocomotionEnv(Env):
             self._data0 = mjx.make_data(self.sys, impl="jax")  # mj_resetData: qpos0, zeros
         self.dt = self.rules.dt
         self._observation_size: int | None = None
+
+    def _put_warp(
+        self,
+        mj_model: mujoco.MjModel,
+        nconmax: int | None,
+        njmax: int | None,
+        on_overflow: str | None,
+        graph_mode: str | None,
+    ) -> None:
+        """Check the MuJoCo Warp options and put the model on MuJoCo Warp's physics."""
+        default_con, default_jmax = WARP_CAPACITY[self.spec.name]
+        self.nconmax = int(default_con if nconmax is None else nconmax)
+        self.njmax = int(default_jmax if njmax is None else njmax)
+        if self.nconmax < 1 or self.njmax < 1:
+            raise ValueError(f"nconmax and njmax must be >= 1, got {self.nconmax} and {self.njmax}")
+        self.on_overflow = "raise" if on_overflow is None else on_overflow
+        if self.on_overflow not in _ON_OVERFLOW:
+            raise ValueError(f"on_overflow must be one of {_ON_OVERFLOW}, got {on_overflow!r}")
+        self.graph_mode = graph_mode
+        if graph_mode is not None and graph_mode not in GRAPH_MODES:
+            raise ValueError(f"graph_mode must be one of {GRAPH_MODES}, got {graph_mode!r}")
+        self._warp = _WarpPhysics(self.spec.name, mj_model, self.nconmax, self.njmax, graph_mode)
+        self.sys = self._warp.sys
+        self._data0 = self._warp.data0
 
     # ---------------------------------------------------------------------- brax interface
     @property
@@ -385,7 +343,7 @@ class MjxLocomotionEnv(Env):
                 the control cost uses it unclipped.
 
         Returns:
-            The next `State`; `done` = 1.0 on termination (see the module docstring).
+            The next `State`; `done` = 1.0 on termination, never on truncation.
         """
         data0 = state.pipeline_state
         action = jnp.asarray(action, self._dtype)
@@ -445,12 +403,41 @@ class MjxLocomotionEnv(Env):
         )
 
 
+def _impl_and_precision(
+    impl: str | None, precision: str | None, warp_only: dict[str, Any]
+) -> tuple[str, str]:
+    """The env's physics implementation and precision, checked against each other and x64."""
+    precision = "float32" if precision is None else precision
+    if precision not in _PRECISIONS:
+        raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
+    resolved = "jax" if impl is None else impl
+    if resolved not in IMPLS:
+        raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
+    if resolved != "warp" and any(v is not None for v in warp_only.values()):
+        given = ", ".join(k for k, v in warp_only.items() if v is not None)
+        raise ValueError(f"{given}: only for impl='warp' (MuJoCo Warp's buffers)")
+    if resolved == "warp" and precision == "float64":
+        raise ValueError("impl='warp' runs in float32 only: use precision='float32'")
+    x64 = bool(jax.config.read("jax_enable_x64"))
+    if precision == "float64" and not x64:
+        raise ValueError(
+            "precision='float64' needs 64-bit JAX: set JAX_ENABLE_X64=1 before starting "
+            "Python, or call jax.config.update('jax_enable_x64', True) before making the env"
+        )
+    if precision == "float32" and x64:
+        raise ValueError(
+            "precision='float32' needs jax_enable_x64 off (MJX mixes float64 into float32 "
+            "physics when x64 is on): pass precision='float64', or disable x64"
+        )
+    return resolved, precision
+
+
 def physics_steps(sys: mjx.Model, data: mjx.Data, n: int) -> mjx.Data:
     """Advance `data` by `n` physics steps, equal to `n` calls of `mjx.step`.
 
     MJX-JAX RK4 models are stepped by `_rk4_steps`, which runs MJX's own RK4 stages as one flat
     loop of `4 n` stages with a single `mjx.forward` in its body (`mjx.step` unrolls four
-    forwards per step), which cuts compile time about four-fold for the same numbers. Other
+    forwards per step): the same numbers from a program a quarter the size to compile. Other
     integrators, and MuJoCo Warp (one FFI call per step), loop over `mjx.step`.
 
     Args:
@@ -465,15 +452,6 @@ def physics_steps(sys: mjx.Model, data: mjx.Data, n: int) -> mjx.Data:
     if rk4 and _rk4_internals and sys.impl == mjx.Impl.JAX:
         return _rk4_steps(sys, data, n)
     return jax.lax.fori_loop(0, n, lambda _, d: mjx.step(sys, d), data)
-
-
-try:  # MJX internals (mujoco-mjx is pinned); without them, fall back to mjx.step
-    from mujoco.mjx._src import scan as _mjx_scan
-    from mujoco.mjx._src.forward import _RK4_A, _RK4_B, _advance, _integrate_pos
-
-    _rk4_internals = True
-except ImportError:  # pragma: no cover - a different mujoco-mjx
-    _rk4_internals = False
 
 
 def _rk4_steps(m: mjx.Model, d: mjx.Data, n: int) -> mjx.Data:
@@ -551,7 +529,7 @@ class _WarpPhysics:
         njmax: int,
         graph_mode: str | None,
     ) -> None:
-        try:
+        try:  # the optional warp-lang, only for impl="warp"; MuJoCo Warp's types need it
             import warp
         except ImportError as e:
             raise ImportError(
@@ -561,6 +539,7 @@ class _WarpPhysics:
         from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
         from mujoco.mjx.warp import types as mjxw_types
 
+        self._overflow_type = OverflowType
         if warp.config.log_level == warp.LOG_INFO:  # Warp's default: a banner, a line a kernel
             warp.config.log_level = warp.LOG_WARNING
         self.task, self.nconmax, self.njmax = task, nconmax, njmax
@@ -639,9 +618,8 @@ class _WarpPhysics:
         return flags != 0
 
     def _message(self, worlds: int, bits: int) -> str:
-        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
-
-        kinds = ", ".join(b.name for b in OverflowType if b.value and bits & b.value) or "?"
+        bit_types = self._overflow_type
+        kinds = ", ".join(b.name for b in bit_types if b.value and bits & b.value) or "?"
         return (
             f"{self.task}: MuJoCo Warp buffer overflow ({kinds}) in {worlds} world(s): "
             f"the physics of that step dropped contacts or constraints. The buffers hold "
@@ -722,8 +700,6 @@ def register_brax() -> None:
 
     Called when this module is imported; calling it again is harmless.
     """
-    from brax import envs as brax_envs
-
     for cls in (HalfCheetah, Hopper, Walker2d):
         brax_envs.register_environment(f"{cls.__name__}-v5", cls)
 

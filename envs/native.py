@@ -1,26 +1,15 @@
 """Batched native MuJoCo versions of the Gymnasium v5 tasks (float64, Gymnasium's exact physics).
 
 `NativeBatchEnv` holds `nsim` episodes of one task in a `mujoco.batch.Batch`, which steps them
-on native threads and is bit-identical to a loop of `mujoco.mj_step` over one `MjData` per
-episode at any thread count. The model is loaded from the very XML file Gymnasium loads, with
-no option changed, so its physics is Gymnasium's to the last bit. Everything that makes the
-task *the* v5 task (observation, reward terms, health and termination, reset noise) comes from
-`envs.tasks.TaskRules`, shared with the MJX backend; nothing of it is written here.
-
-What happens per episode, mirroring `gymnasium.envs.mujoco.MujocoEnv`:
-
-* reset: the whole simulation state is reset (`mj_resetData`: time, warm start and controls
-  zeroed), qpos and qvel are written, then `mj_forward` runs (Gymnasium's `set_state`).
-  `reset(seeds)` draws the noise with `numpy.random.default_rng(seed)` exactly as
-  `gymnasium.make(task).reset(seed=seed)` does (qpos noise first, then qvel noise).
-* step: `ctrl = action` (unclipped; MuJoCo clamps it to the control range inside the physics),
-  then `frame_skip` calls of `mj_step`; the reward uses the raw action and `qpos[0]` before and
-  after the step.
-
-Divergence: like Gymnasium's own `MjData`, a simulation whose state turns bad (NaN, or beyond
-MuJoCo's bounds) is reset by MuJoCo itself and a warning counter rises; a step that raises a
-bad-position, bad-velocity, bad-acceleration or bad-control warning, or in which MuJoCo raised
-an error, is flagged in `NativeStep.diverged`. The physics of the other simulations is untouched.
+on native threads, at any thread count bit-identical to a loop of `mujoco.mj_step` over one
+`MjData` per episode.
+The model is the very XML file Gymnasium loads, no option changed, and the task rules
+(observation, reward, health, reset noise) come from `envs.tasks.TaskRules`, shared with the
+MJX backend. As in `gymnasium.envs.mujoco.MujocoEnv`, a reset is `mj_resetData`, then qpos and
+qvel, then `mj_forward` (`reset(seeds)` draws `gymnasium.make(task).reset(seed=seed)`'s noise),
+and a step sets `ctrl = action` unclipped and calls `mj_step` `frame_skip` times. A simulation
+that MuJoCo resets itself (a bad position, velocity, acceleration or control warning) or in
+which it raised an error is flagged in `NativeStep.diverged`; the others are untouched.
 
 Example:
     >>> env = NativeBatchEnv("Hopper-v5", nsim=4, threads=1)

@@ -14,6 +14,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 ACTION_KINDS = ("random", "wide", "sine", "bang")
@@ -50,8 +54,6 @@ def _action(kind: str, rng: np.random.Generator, t: int, nu: int) -> np.ndarray:
 
 def _contact_changes(probe: Any, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> bool:
     """Whether C MuJoCo's contact count changes within the env step from this state."""
-    import mujoco
-
     m, d = probe.model, probe.data
     mujoco.mj_resetData(m, d)
     d.qpos[:], d.qvel[:] = qpos, qvel
@@ -66,8 +68,6 @@ def _contact_changes(probe: Any, qpos: np.ndarray, qvel: np.ndarray, action: np.
 
 def _probe_step(probe: Any, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> dict:
     """Gymnasium's step from `set_state(qpos, qvel)` after a data reset (zero warm start)."""
-    import mujoco
-
     mujoco.mj_resetData(probe.model, probe.data)
     probe.set_state(qpos, qvel)
     obs0 = probe._get_obs()
@@ -95,8 +95,6 @@ def collect_transitions(
         "action", "obs0" (Gymnasium's observation after `set_state`), the oracle's "obs",
         "reward", "terminated", every info term it reports, and "contact_change" (bool).
     """
-    import gymnasium as gym
-
     rng = np.random.default_rng(seed)
     play, probe = gym.make(name).unwrapped, gym.make(name).unwrapped
     counter = gym.make(name).unwrapped
@@ -142,9 +140,6 @@ def one_step_errors(env: Any, data: dict[str, np.ndarray]) -> dict[str, Any]:
         step), "max_forward_reward_err", "max_reward_err", "termination_mismatches",
         "max_abs_state_err_at"}`` (the index of the worst state).
     """
-    import jax
-    import jax.numpy as jnp
-
     dtype = jnp.float64 if env.precision == "float64" else jnp.float32
     qpos, qvel, action = (jnp.asarray(data[k], dtype) for k in ("qpos", "qvel", "action"))
     state0 = jax.jit(jax.vmap(env.reset_to))(qpos, qvel)
@@ -169,8 +164,6 @@ def one_step_errors(env: Any, data: dict[str, np.ndarray]) -> dict[str, Any]:
 
 def _reference_states(name: str, data: dict[str, np.ndarray]) -> np.ndarray:
     """C MuJoCo's (qpos, qvel) after Gymnasium's step from each recorded state."""
-    import gymnasium as gym
-
     probe = gym.make(name).unwrapped
     out = []
     for qpos, qvel, action in zip(data["qpos"], data["qvel"], data["action"], strict=True):

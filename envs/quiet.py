@@ -1,28 +1,15 @@
 """Messages of the physics libraries go to a logger, not to the terminal or the working folder.
 
-Two messages reach a user who asked for neither:
-
-* mujoco-mjx prints ``Failed to import warp: ...`` (and ``Failed to import mujoco_warp``) on
-  stdout the first time it is imported without a working NVIDIA Warp, its optional GPU
-  backend (the JAX implementation that these tasks run does not need it). Brax's
-  ``brax.envs.base`` imports mujoco-mjx, so importing either prints it.
-  :func:`output_to_log` catches what Python code prints while the library imports them;
-  given ``only=MJX_IMPORT_LINES`` it catches those lines only, as around the import of a
-  user's task module (``envs.load_entry_point``), whose own output stays on stdout.
-* MuJoCo's default warning handler writes each warning to the terminal and appends it to
-  ``MUJOCO_LOG.TXT`` in the working directory: the compiler's about Gymnasium's HalfCheetah
-  XML (the deprecated compiler attribute ``settotalmass``) whenever the model is loaded, and
-  the physics' when a simulation diverges (``Nan, Inf or huge value in QACC``), which the
-  native backend detects and reports itself. :func:`mujoco_warnings_to_log` installs a
-  handler that collects the warnings raised inside it (model loading) and restores the
-  previous handler after; :func:`mujoco_log_off` turns the default handler's terminal and
-  file output off inside it (batched physics steps, whose warnings come from MuJoCo's own
-  threads, where no Python handler may run).
-
-What they catch is logged on :data:`LOGGER` (``logging.getLogger("mbeann_jax.envs")``) at
-INFO level, which Python shows only when asked, e.g.
-``logging.basicConfig(level=logging.INFO)``. No file is written. None of them changes a
-result: they only move text (MuJoCo's warning counters, which tell divergence, still count).
+mujoco-mjx prints ``Failed to import warp`` on its first import without a working NVIDIA Warp
+(brax's ``brax.envs.base`` imports it), and MuJoCo's default warning handler writes each warning
+to the terminal and to ``MUJOCO_LOG.TXT`` (HalfCheetah's deprecated ``settotalmass`` whenever
+its XML is loaded, ``Nan, Inf or huge value`` when a simulation diverges).
+:func:`output_to_log` catches what Python prints inside it (``only=MJX_IMPORT_LINES``: those
+lines only, as around a user's task module), :func:`mujoco_warnings_to_log` collects MuJoCo's
+warnings raised inside it (model loading) and :func:`mujoco_log_off` silences the default
+handler (batched physics steps, whose warnings come from MuJoCo's own threads). What they catch
+goes to :data:`LOGGER` at INFO level; none of them changes a result (MuJoCo's warning counters,
+which tell divergence, still count).
 """
 
 from __future__ import annotations
@@ -83,7 +70,7 @@ def mujoco_warnings_to_log(source: str) -> Iterator[None]:
     Yields:
         None; inside the block MuJoCo's warning handler collects the messages.
     """
-    import mujoco
+    import mujoco  # on use: output_to_log also runs around tasks that need no MuJoCo
 
     caught: list[str] = []
     with _WARNING_HANDLER_LOCK:  # one process-wide handler: threads take turns
@@ -105,7 +92,7 @@ def mujoco_log_off() -> Iterator[None]:
     Yields:
         None.
     """
-    import mujoco
+    import mujoco  # as in mujoco_warnings_to_log
 
     saved = mujoco.MjLogConfig.get()
     quiet = mujoco.MjLogConfig.get()

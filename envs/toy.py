@@ -1,34 +1,10 @@
 """PointReach-v0: a tiny pure-JAX point-mass task for fast engine tests.
 
-A point in the plane is steered by a 2-D force towards a sequence of random targets. It
-compiles in a second and steps millions of times per second on a CPU, so the evolution
-engine's tests (learning, batching, resume, normalization) run without any MuJoCo compilation.
-It is a ``brax`` ``Env`` (``reset(rng) -> State``, ``step(state, action) -> State``) with the
-conventions of the MJX tasks of ``envs``: ``State.done`` is 1.0 on termination only (the
-evaluator owns the episode length) and ``State.info["diverged"]`` flags a non-finite state.
-
-Dynamics (``dt`` folded into the constants; ``a`` clipped to [-1, 1]):
-
-* ``v' = damping * v + force * a``; ``p' = p + 0.1 * v'`` (by default ``damping = 0`` and
-  ``force = 1``: the action sets the velocity, a first-order system that a linear policy
-  ``a ~ target - p`` steers well, so evolution makes visible progress in a few generations);
-* reward ``= 10 * (d - d') - 0.01 * |a|^2`` with ``d = |target - p|`` (progress towards the
-  target), plus ``reach_bonus`` on the step that reaches it (``d' < reach_radius``); a new
-  target then appears at ``target_distance`` from the point in a random direction (clipped to
-  ``[-target_box, target_box]^2``), so a steering policy keeps collecting targets while a
-  policy that drifts in one direction collects at most one;
-* termination when ``max(|p'|) > arena`` (left the arena): poor policies end early;
-* observation ``= concat(p, 5 * v, target - p)`` (6 values; the velocity is scaled so that the
-  input scales differ and normalization matters);
-* reset: ``p ~ U(-0.5, 0.5)^2``, the first target at ``target_distance`` (1.0) in a uniform
-  random direction, ``v = 0``. The directions of the next targets are drawn at reset
-  (``N_DIRECTIONS`` of them, used cyclically), so a step uses no random-number generator.
-
-``nan_radius`` (off by default) turns the state into NaN once ``|p| > nan_radius``: a stand-in
-for a physics blow-up, used to test that divergent episodes are handled.
-
-The constructor accepts and ignores ``solver_iterations`` and ``ls_iterations`` so that it can
-be built with the same options as the MJX tasks.
+A point in the plane is steered by a 2-D force towards a sequence of random targets. It has
+no physics engine and compiles quickly, so the engine's tests (learning, batching, resume,
+normalization) run without any MuJoCo compilation. It is a brax ``Env`` with the MJX tasks'
+episode contract: ``State.done`` is 1.0 on termination only and ``State.info["diverged"]``
+flags a non-finite state.
 """
 
 from __future__ import annotations
@@ -47,6 +23,17 @@ N_DIRECTIONS = 32
 
 class PointReach(Env):
     """2-D point mass steered to a sequence of random targets (6 observations, 2 actions).
+
+    Dynamics, with the action ``a`` clipped to [-1, 1]: ``v' = damping * v + force * a``,
+    ``p' = p + 0.1 * v'`` (by default the action sets the velocity, a first-order system that a
+    linear policy ``a ~ target - p`` steers well, so evolution makes visible progress in a few
+    generations). Reward ``10 * (d - d') - 0.01 * |a|^2`` with ``d = |target - p|``, plus
+    ``reach_bonus`` on the step with ``d' < reach_radius``; a new target then appears at
+    ``target_distance`` in a direction drawn at reset (``N_DIRECTIONS`` of them, used
+    cyclically, so a step draws no random number), clipped to the target box. The episode
+    terminates when the point leaves the arena. Observation ``(p, 5 v, target - p)`` (the
+    scaled velocity makes input scales differ, so normalization matters); reset
+    ``p ~ U(-0.5, 0.5)^2``, ``v = 0``.
 
     Args:
         damping: velocity decay per step.
