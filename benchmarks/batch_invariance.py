@@ -30,7 +30,8 @@ import numpy as np
 from mbeann_jax import presets
 from mbeann_jax.algorithms.fixed_topology import FixedTopology, init_params, params_to_population
 from mbeann_jax.bridge.phenotype import concatenate_populations
-from mbeann_jax.evaluation.interface import get_evaluator
+from mbeann_jax.evaluation.registry import get_evaluator
+from mbeann_jax.evaluation.types import EvalBatch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from machine_info import physics_of  # noqa: E402
@@ -56,7 +57,8 @@ def measure(task: str, steps: int, others: list[int]) -> list[dict]:
         n = len(seeds)
         mean, std = np.zeros((n, d), np.float32), np.ones((n, d), np.float32)
         clip = np.full(n, 5.0, np.float32)
-        res = evaluator.evaluate(population, mean, std, seeds, np.zeros(n, bool), steps, clip)
+        batch = EvalBatch(population, mean, std, seeds, np.zeros(n, bool), clip)
+        res = evaluator.evaluate(batch, steps)
         return res.returns
 
     seeds = np.arange(N_NETWORKS, dtype=np.uint32)

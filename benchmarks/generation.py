@@ -41,7 +41,7 @@ import numpy as np
 
 from mbeann_jax import presets
 from mbeann_jax.algorithms.mbeann import MBEANN, last_rows
-from mbeann_jax.evaluation.interface import get_evaluator
+from mbeann_jax.evaluation.registry import get_evaluator
 from mbeann_jax.runs.evolution import run_generations_together
 from mbeann_jax.settings.config import PAPER_TASKS
 

@@ -44,8 +44,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from machine_info import cpu_model, physics_of  # noqa: E402
 
 from mbeann_jax.bridge.phenotype import capacity_bucket, transform  # noqa: E402
-from mbeann_jax.evaluation.interface import EvalBatch, EvalSpec, evaluate_batch  # noqa: E402
 from mbeann_jax.evaluation.mjx import MJXEvaluator  # noqa: E402
+from mbeann_jax.evaluation.spec import EvalSpec  # noqa: E402
+from mbeann_jax.evaluation.types import EvalBatch, evaluate_batch  # noqa: E402
 from mbeann_jax.formats.history_io import load_champion  # noqa: E402
 from mbeann_jax.genomes.genome import Genome  # noqa: E402
 

@@ -82,8 +82,8 @@ def _best(repeats: int, fn: Any, *args: Any) -> tuple[float, Any]:
     return best, out
 
 
-def _native_steps(ev: Any, pop: Any, seeds: np.ndarray, record: np.ndarray, max_steps: int) -> int:
-    return ev.evaluate(pop, None, None, seeds, record, max_steps).env_steps
+def _native_steps(ev: Any, batch: Any, max_steps: int) -> int:
+    return ev.evaluate(batch, max_steps).env_steps
 
 
 def _pool_evaluate(pool: Any, genomes: Any, seeds: Any, max_steps: int, *_: Any) -> Any:
@@ -193,6 +193,7 @@ def run(
     from mbeann_jax.bridge.phenotype import transform
     from mbeann_jax.envs.native import default_threads
     from mbeann_jax.evaluation.native import NativeEvaluator
+    from mbeann_jax.evaluation.types import EvalBatch
 
     load_at_start = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     cores = default_threads()
@@ -238,9 +239,10 @@ def run(
         extra: dict[str, dict[str, Any]] = {}
         for n_threads in threads:
             ev = NativeEvaluator(task, threads=n_threads, obs_clip=None)
-            ev.evaluate(pop, None, None, seeds, record, min(max_steps, 5))  # warm up
+            batch = EvalBatch.of(pop, seeds, record_mask=record)
+            ev.evaluate(batch, min(max_steps, 5))  # warm up
             name = f"native[{n_threads}t]"
-            methods[name] = functools.partial(_native_steps, ev, pop, seeds, record, max_steps)
+            methods[name] = functools.partial(_native_steps, ev, batch, max_steps)
             extra[name] = {"capacity": int(pop.capacity), **physics_of(ev)}
         stack = contextlib.ExitStack()
         if reference:
@@ -334,7 +336,8 @@ def _mjx(task: str, genomes: list[Any], max_steps: int, repeats: int, add: Any) 
     import jax
 
     from mbeann_jax.bridge.phenotype import transform
-    from mbeann_jax.evaluation.mjx import make_evaluator
+    from mbeann_jax.evaluation.registry import make_evaluator
+    from mbeann_jax.evaluation.types import EvalBatch
     from mbeann_jax.settings.config import Config
 
     b = len(genomes)
@@ -349,15 +352,8 @@ def _mjx(task: str, genomes: list[Any], max_steps: int, repeats: int, add: Any) 
     )
     ev = make_evaluator(config.eval_spec(backend="mjx"))
     pop = transform(genomes)
-    d = ev.observation_size
-    args = (
-        pop,
-        np.zeros((b, d), np.float32),
-        np.ones((b, d), np.float32),
-        np.arange(b, dtype=np.uint32),
-        np.zeros(b, bool),
-        max_steps,
-    )
+    unit = np.zeros(pop.n_inputs), np.ones(pop.n_inputs)
+    args = (EvalBatch.of(pop, np.arange(b), unit), max_steps)
     t0 = time.perf_counter()
     first = ev.evaluate(*args)
     compile_seconds = first.compile_seconds or (time.perf_counter() - t0)

@@ -117,7 +117,7 @@ def build_ceiling(env: Any):
     """
     import jax
 
-    from mbeann_jax.evaluation.mjx import build_reset
+    from mbeann_jax.evaluation.rollout import build_reset
 
     reset = build_reset(env)
     v_step = jax.vmap(env.step)
@@ -306,17 +306,12 @@ class _Context:
 def _warm_up(evaluator: Any, genomes: list[Any], trials: int, steps: int) -> None:
     """Execute a compiled evaluation once with a tiny step limit (first-run costs)."""
     from mbeann_jax.bridge.phenotype import transform
+    from mbeann_jax.evaluation.types import EvalBatch
 
     pop = transform([g for _ in range(trials) for g in genomes])
-    b, d = pop.weights.shape[0], pop.n_inputs
-    evaluator.evaluate(
-        pop,
-        np.zeros((b, d), np.float32),
-        np.ones((b, d), np.float32),
-        np.arange(b, dtype=np.uint32),
-        np.zeros(b, bool),
-        steps,
-    )
+    d = pop.n_inputs
+    unit = np.zeros(d, np.float32), np.ones(d, np.float32)
+    evaluator.evaluate(EvalBatch.of(pop, np.arange(pop.weights.shape[0]), unit), steps)
 
 
 def _generations(ctx: _Context, evaluator: Any, trials: int) -> dict[str, Any]:
@@ -489,7 +484,7 @@ def _measure_native(
     ctx: _Context, entry: dict[str, Any], native_trials: Sequence[int], cores: int
 ) -> None:
     """The native MuJoCo backend (every core), one generation of ``run_generation`` per K."""
-    from mbeann_jax.evaluation.mjx import make_evaluator
+    from mbeann_jax.evaluation.registry import make_evaluator
 
     nev = make_evaluator(ctx.config.eval_spec(backend="mujoco"))
     entry["native"] = {"threads": int(getattr(nev, "threads", cores)), "network": "numpy"}
@@ -580,7 +575,7 @@ def run(
     from mbeann_jax import presets
     from mbeann_jax.bridge.phenotype import transform
     from mbeann_jax.envs.native import default_threads
-    from mbeann_jax.evaluation.mjx import make_evaluator
+    from mbeann_jax.evaluation.registry import make_evaluator
 
     trials = sorted({int(k) for k in trials})
     if not trials or trials[0] < 1:

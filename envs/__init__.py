@@ -1,23 +1,10 @@
-"""MJX mirrors of Gymnasium's v5 locomotion tasks (HalfCheetah, Hopper, Walker2d).
+"""The task registry: the library's tasks by name, entry points "module:attr" of your own envs.
 
-`envs.make(name, **options)` builds a task from a registry of lazy "module:Class" entry points,
-so importing `envs` is cheap (no JAX, MuJoCo or brax import until a task is made).
-
-| name             | entry point               | observation | action |
-| ---------------- | ------------------------- | ----------- | ------ |
-| "HalfCheetah-v5" | envs.mjx_env:HalfCheetah  | 17          | 6      |
-| "Hopper-v5"      | envs.mjx_env:Hopper       | 11          | 3      |
-| "Walker2d-v5"    | envs.mjx_env:Walker2d     | 17          | 6      |
-| "PointReach-v0"  | envs.toy:PointReach       | (toy task for the engine's tests) |
-
-The v5 rules shared by every backend live in `envs.tasks`. Importing `envs.mjx_env` (which
-`make` does for the MJX tasks) also registers the three tasks with brax's registry
-(`brax.envs.get_environment("Hopper-v5")`).
-
-Physics: `envs.make(name, impl="warp")` runs the MJX tasks on MuJoCo Warp (through
-mujoco-mjx; `pip install -e ".[warp]"`) instead of MJX's JAX physics, on an NVIDIA GPU or the
-CPU, with per-world contact and constraint buffers sized per task
-(`envs.mjx_env.WARP_CAPACITY`) and an error on overflow.
+`envs.make(name, **options)` builds a task from a lazy "module:Class" entry point, so importing
+`envs` is cheap (no JAX, MuJoCo or brax import until a task is made); `check_task` and
+`env_options_problem` check a task and its options without making it. The tasks are the MJX
+mirrors of Gymnasium's HalfCheetah-v5, Hopper-v5 and Walker2d-v5 (`envs.mjx_env`, their rules
+in `envs.tasks`) and the toy task PointReach-v0 (`envs.toy`).
 
 Example:
     >>> from mbeann_jax import envs
@@ -35,10 +22,15 @@ import sys
 from typing import Any
 
 __all__ = [
+    "TOY_TASKS",
     "TaskImportError",
+    "check_env_options",
     "check_options",
+    "check_task",
+    "env_options_problem",
     "entry_point",
     "is_entry_point",
+    "known_tasks",
     "load_entry_point",
     "make",
     "register",
@@ -51,6 +43,10 @@ _REGISTRY: dict[str, str] = {
     "Walker2d-v5": "mbeann_jax.envs.mjx_env:Walker2d",
     "PointReach-v0": "mbeann_jax.envs.toy:PointReach",
 }
+
+
+TOY_TASKS: tuple[str, ...] = ("PointReach-v0",)
+"""The toy task of the engine's tests and demos (`envs.toy`)."""
 
 
 def register(name: str, entry_point: str) -> None:
@@ -76,6 +72,15 @@ def registered_names() -> tuple[str, ...]:
         The names `make` accepts, in registration order.
     """
     return tuple(_REGISTRY)
+
+
+def known_tasks() -> tuple[str, ...]:
+    """The registered task names, sorted (a task may also be an entry point "module:attr").
+
+    Returns:
+        The names.
+    """
+    return tuple(sorted(_REGISTRY))
 
 
 def is_entry_point(name: str) -> bool:
@@ -268,3 +273,82 @@ def make(name: str, **options: Any) -> Any:
 def _is_env(obj: Any) -> bool:
     """An env instance (it has `reset` and `step`; a class or a function is a factory)."""
     return not isinstance(obj, type) and hasattr(obj, "reset") and hasattr(obj, "step")
+
+
+def check_task(task: Any) -> None:
+    """Check that a task can be built: a registered name, or an entry point that loads.
+
+    Args:
+        task: the task string.
+
+    Raises:
+        ValueError: naming the problem (not a string, an unknown name with the known ones, or
+            why the entry point does not load).
+    """
+    if not isinstance(task, str):
+        raise ValueError(
+            f"task must be a string (a registered name or 'module:attr'), got "
+            f"{type(task).__name__}; for an object use mbeann_jax.problems.entry_point_of"
+        )
+    if task in _REGISTRY:
+        return
+    if not is_entry_point(task):
+        raise ValueError(
+            f"unknown task {task!r}; known tasks: {', '.join(known_tasks())}, or an entry point "
+            "'module:attr' of a brax env or a FitnessProblem of your own"
+        )
+    load_entry_point(task)  # raises ValueError with the reason
+
+
+def env_options_problem(task: str, options: Any) -> str | None:
+    """What is wrong with a task's options (None when nothing is), without making the task.
+
+    A Gymnasium task takes its Gymnasium keyword arguments and `tasks.GYMNASIUM_TASK_OPTIONS`;
+    an env class or factory of your own (or the toy task) takes its keyword arguments
+    (`check_options`); anything else (an env instance, a `FitnessProblem`) takes none.
+
+    Args:
+        task: the task name.
+        options: the options (a run's `env_options` with its solver settings).
+
+    Returns:
+        `"<task> has no option(s) ...; its options are: ..."` or None.
+
+    Example:
+        >>> env_options_problem("Hopper-v5", {"dtt": 2})[:40]
+        'Hopper-v5 has no option(s) dtt; its opti'
+    """
+    from . import tasks  # numpy: kept out of the registry's import
+
+    if not isinstance(options, dict) or not isinstance(task, str):
+        return None  # the settings' own validation reports these
+    if task in tasks.TASK_NAMES:
+        known = [*tasks.task_options(task), *tasks.GYMNASIUM_TASK_OPTIONS]
+        unknown = sorted(set(options) - set(known))
+        if not unknown:
+            return None
+        return f"{task} has no option(s) {', '.join(unknown)}; its options are: {', '.join(known)}"
+    try:
+        factory = load_entry_point(entry_point(task))
+    except ValueError:
+        return None  # check_task reports it
+    if not callable(factory) or _is_env(factory):
+        if not options:
+            return None
+        return f"{task} takes no env_options, got {', '.join(sorted(options))}"
+    try:
+        check_options(task, factory, options)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
+def check_env_options(task: str, options: Any) -> None:
+    """Refuse options the task does not take (`env_options_problem`).
+
+    Raises:
+        ValueError: `"<task> has no option(s) ...; its options are: ..."`.
+    """
+    problem = env_options_problem(task, options)
+    if problem:
+        raise ValueError(problem)

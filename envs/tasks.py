@@ -32,7 +32,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TASK_NAMES", "TaskRules", "TaskSpec", "gymnasium_asset_dir", "task_spec"]
+__all__ = [
+    "GYMNASIUM_TASK_OPTIONS",
+    "PAPER_TASKS",
+    "TASK_NAMES",
+    "TaskRules",
+    "TaskSpec",
+    "gymnasium_asset_dir",
+    "task_spec",
+]
 
 
 @dataclass(frozen=True)
@@ -86,6 +94,10 @@ _TABLE: dict[str, tuple[str, int, float, int, int, int, tuple[float, ...], bool]
 }
 
 TASK_NAMES: tuple[str, ...] = tuple(_TABLE)
+"""The Gymnasium v5 tasks (every backend runs them; the native one runs only them)."""
+
+PAPER_TASKS: tuple[str, ...] = TASK_NAMES
+"""The tasks of the SPLIT-MBEANN paper: the Gymnasium tasks."""
 
 
 def task_spec(name: str) -> TaskSpec:
@@ -150,6 +162,16 @@ _DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 _RANGE_OPTIONS = ("healthy_z_range", "healthy_angle_range", "healthy_state_range")
+
+
+GYMNASIUM_TASK_OPTIONS: tuple[str, ...] = (
+    "solver_iterations",
+    "ls_iterations",
+    "precision",
+    "max_episode_steps",
+)
+"""The options a run may give a Gymnasium task besides Gymnasium's own keyword arguments, on
+every backend (the native one ignores ``precision`` and ``max_episode_steps``)."""
 
 
 def task_options(name: str) -> dict[str, Any]:

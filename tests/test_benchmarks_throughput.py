@@ -108,7 +108,8 @@ def test_physics_of_reads_what_each_way_steps():
     import gymnasium
 
     from mbeann_jax.envs.native import NativeBatchEnv
-    from mbeann_jax.evaluation.interface import EvalSpec, get_evaluator
+    from mbeann_jax.evaluation.registry import get_evaluator
+    from mbeann_jax.evaluation.spec import EvalSpec
 
     physics_of = machine_info.physics_of
     assert physics_of(None) == machine_info.NO_PHYSICS

@@ -8,7 +8,8 @@ import pytest
 
 from mbeann_jax import presets
 from mbeann_jax.bridge.phenotype import concatenate_populations, pad_population, transform
-from mbeann_jax.evaluation.interface import EvalBatch, EvalResult, EvalSpec
+from mbeann_jax.evaluation.spec import EvalSpec
+from mbeann_jax.evaluation.types import EvalBatch, EvalResult
 from mbeann_jax.genomes.genome import Genome
 from mbeann_jax.genomes.mutation import MutationConfig, add_node
 

@@ -23,8 +23,8 @@ from brax.envs.base import Env, State
 
 from mbeann_jax.bridge.phenotype import transform
 from mbeann_jax.envs.toy import PointReach
-from mbeann_jax.evaluation.mjx import build_reset, build_rollout
 from mbeann_jax.evaluation.queue import EpisodeInputs, build_queue_rollout, mbeann_network
+from mbeann_jax.evaluation.rollout import build_reset, build_rollout
 from mbeann_jax.genomes.genome import Genome
 
 CHUNK = 10
@@ -207,8 +207,8 @@ def test_evaluator_queue_equals_lockstep_for_any_slot_count():
     whose results differ by float32 ulps).
     """
     from mbeann_jax import presets
-    from mbeann_jax.evaluation.interface import EvalBatch, evaluate_batch
-    from mbeann_jax.evaluation.mjx import make_evaluator
+    from mbeann_jax.evaluation.registry import make_evaluator
+    from mbeann_jax.evaluation.types import EvalBatch, evaluate_batch
 
     cfg = presets.paper("PointReach-v0", "split-mbeann", chunk_steps=10, env_options=MIXED_OPTIONS)
     rng = np.random.default_rng(0)
@@ -264,7 +264,7 @@ def _run_config(**changes):
 
 def test_run_with_few_slots_equals_the_default_run_and_resumes(tmp_path):
     """3 trials x 6 = 18 episodes: 16 slots run a queue, the default (32) a lockstep batch."""
-    from mbeann_jax.evaluation.interface import get_evaluator
+    from mbeann_jax.evaluation.registry import get_evaluator
     from mbeann_jax.runs.evolution import resume, run
 
     queued, default = _run_config(slots=16), _run_config()
@@ -281,7 +281,7 @@ def test_run_with_few_slots_equals_the_default_run_and_resumes(tmp_path):
 
 
 def test_slots_setting_validation_keys_and_old_files():
-    from mbeann_jax.evaluation.interface import EvalSpec
+    from mbeann_jax.evaluation.spec import EvalSpec
     from mbeann_jax.settings import es_config
     from mbeann_jax.settings.config import Config
 
@@ -307,7 +307,8 @@ def test_slots_setting_validation_keys_and_old_files():
     assert native.evaluator_key() == native.replace(slots=None).evaluator_key()
     # The default on a CPU: a queue once the batch exceeds 64 episodes (an eighth of it, at
     # least 64), for tasks that can terminate early; lockstep for those that never do.
-    from mbeann_jax.evaluation.mjx import can_terminate, make_env, make_evaluator
+    from mbeann_jax.evaluation.registry import make_evaluator
+    from mbeann_jax.evaluation.rollout import can_terminate, make_env
 
     toy = make_evaluator(_run_config().eval_spec())
     assert toy.slots_for(48) is None and toy.slots_for(96) == 64 and toy.slots_for(1000) == 128

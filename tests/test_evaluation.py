@@ -10,7 +10,9 @@ import pytest
 from mbeann_jax import presets
 from mbeann_jax.bridge import phenotype
 from mbeann_jax.bridge.phenotype import HostNetwork, forward
-from mbeann_jax.evaluation.mjx import get_evaluator, make_env, make_evaluator
+from mbeann_jax.evaluation.registry import get_evaluator, make_evaluator
+from mbeann_jax.evaluation.rollout import make_env
+from mbeann_jax.evaluation.types import EvalBatch
 
 MAX_STEPS = 40
 
@@ -84,19 +86,20 @@ def test_evaluation_is_padding_and_batch_invariant_and_compiles_once_per_shape(
     rec = np.ones(b, bool)
     small = phenotype.transform(genomes)
     n0 = evaluator.n_compiles
-    r1 = evaluator.evaluate(small, mean, std, seeds, rec, MAX_STEPS)
+    r1 = evaluator.evaluate(EvalBatch(small, mean, std, seeds, rec), MAX_STEPS)
     n1 = evaluator.n_compiles
     assert r1.compiled and n1 > n0 and r1.compile_seconds > 0
     # A different population of the same (capacity, batch): no compile.
     other = phenotype.transform(genomes[::-1])
-    r_other = evaluator.evaluate(other, mean[::-1], std[::-1], seeds[::-1], rec, MAX_STEPS)
+    flipped = EvalBatch(other, mean[::-1], std[::-1], seeds[::-1], rec)
+    r_other = evaluator.evaluate(flipped, MAX_STEPS)
     assert not r_other.compiled and r_other.compile_seconds == 0.0
     assert evaluator.n_compiles == n1
     np.testing.assert_array_equal(r_other.returns, r1.returns[::-1])
     # Larger capacity bucket: one compile (the rollout; the reset is per batch size only),
     # and bitwise identical results.
     large = phenotype.transform(genomes, capacity=small.capacity + 16)
-    r2 = evaluator.evaluate(large, mean, std, seeds, rec, MAX_STEPS)
+    r2 = evaluator.evaluate(EvalBatch(large, mean, std, seeds, rec), MAX_STEPS)
     assert evaluator.n_compiles == n1 + 1
     assert (large.capacity, evaluator.padded_batch(b)) in evaluator.compiled_shapes()
     for name in ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count"):
@@ -139,7 +142,8 @@ def test_statistics_and_returns_equal_numpy_reference(config, evaluator, grown_t
     seeds = rng.integers(0, 2**32, size=b, dtype=np.uint32)
     record = rng.random(b) < 0.5
     assert 0 < record.sum() < b
-    res = evaluator.evaluate(phenotype.transform(genomes), mean, std, seeds, record, MAX_STEPS)
+    batch = EvalBatch(phenotype.transform(genomes), mean, std, seeds, record)
+    res = evaluator.evaluate(batch, MAX_STEPS)
     ret, length, osum, osq, ocount = _reference_rollout(
         config, genomes, mean, std, seeds, record, MAX_STEPS
     )
@@ -172,14 +176,9 @@ def test_divergent_episodes_are_flagged_and_the_loop_exits_early(config):
     genomes = _runaway_genomes(8)
     b = len(genomes)
     max_steps = 200
-    res = ev.evaluate(
-        phenotype.transform(genomes),
-        np.zeros((b, 6)),
-        np.ones((b, 6)),
-        np.arange(b, dtype=np.uint32),
-        np.ones(b, bool),
-        max_steps,
-    )
+    unit = (np.zeros(6), np.ones(6))
+    batch = EvalBatch.of(phenotype.transform(genomes), np.arange(b), unit, np.ones(b, bool))
+    res = ev.evaluate(batch, max_steps)
     assert res.diverged.all()
     assert np.all(np.isfinite(res.returns))  # the diverging step's NaN reward is not added
     assert np.all(np.isfinite(res.obs_sum)) and np.all(np.isfinite(res.obs_sumsq))
@@ -195,15 +194,16 @@ def test_bad_backend_and_shapes(config, evaluator, grown_toy_genomes):
         make_evaluator(config.eval_spec(backend="tpu"))
     pop = phenotype.transform(grown_toy_genomes)
     b = len(grown_toy_genomes)
+    seeds, record = np.zeros(b, np.uint32), np.ones(b, bool)
     with pytest.raises(ValueError, match="norm_mean must have shape"):
-        evaluator.evaluate(
-            pop, np.zeros((b, 5)), np.ones((b, 6)), np.zeros(b, np.uint32), np.ones(b, bool), 5
-        )
+        evaluator.evaluate(EvalBatch(pop, np.zeros((b, 5)), np.ones((b, 6)), seeds, record), 5)
+    with pytest.raises(ValueError, match="norm_std must be positive"):
+        evaluator.evaluate(EvalBatch(pop, np.zeros((b, 6)), np.zeros((b, 6)), seeds, record), 5)
+    with pytest.raises(ValueError, match="max_steps must be >= 1"):
+        evaluator.evaluate(EvalBatch.of(pop, seeds), 0)
     wrong = phenotype.transform(_wrong_size_genomes())
     with pytest.raises(ValueError, match="inputs"):
-        evaluator.evaluate(
-            wrong, np.zeros((1, 6)), np.ones((1, 6)), np.zeros(1, np.uint32), np.ones(1, bool), 5
-        )
+        evaluator.evaluate(EvalBatch.of(wrong, np.zeros(1)), 5)
 
 
 def _wrong_size_genomes():
@@ -226,9 +226,10 @@ def test_per_episode_input_clip_equals_each_evaluators_default(evaluator, grown_
     raw = get_evaluator(raw_config.eval_spec())
     assert raw.obs_clip is None and evaluator.obs_clip == 5.0
     clips = np.where(np.arange(b) % 2 == 0, 5.0, np.inf)
-    mixed = evaluator.evaluate(pop, mean, std, seeds, rec, MAX_STEPS, input_clip=clips)
-    a = evaluator.evaluate(pop, mean, std, seeds, rec, MAX_STEPS)
-    c = raw.evaluate(pop, mean, std, seeds, rec, MAX_STEPS)
+    batch = EvalBatch(pop, mean, std, seeds, rec)
+    mixed = evaluator.evaluate(EvalBatch(pop, mean, std, seeds, rec, clips), MAX_STEPS)
+    a = evaluator.evaluate(batch, MAX_STEPS)
+    c = raw.evaluate(batch, MAX_STEPS)
     assert not np.array_equal(a.returns, c.returns)  # the clip matters here
     even = np.arange(b) % 2 == 0
     for name in ("returns", "lengths", "obs_sum"):
@@ -236,6 +237,6 @@ def test_per_episode_input_clip_equals_each_evaluators_default(evaluator, grown_
         np.testing.assert_array_equal(got[even], getattr(a, name)[even], err_msg=name)
         np.testing.assert_array_equal(got[~even], getattr(c, name)[~even], err_msg=name)
     with pytest.raises(ValueError, match="input_clip must have shape"):
-        evaluator.evaluate(pop, mean, std, seeds, rec, 5, input_clip=clips[:-1])
+        evaluator.evaluate(EvalBatch(pop, mean, std, seeds, rec, clips[:-1]), 5)
     with pytest.raises(ValueError, match="must be > 0"):
-        evaluator.evaluate(pop, mean, std, seeds, rec, 5, input_clip=-clips)
+        evaluator.evaluate(EvalBatch(pop, mean, std, seeds, rec, -clips), 5)

@@ -12,7 +12,8 @@ from benchmark_module import load_benchmark
 
 from mbeann_jax import presets
 from mbeann_jax.bridge.phenotype import transform
-from mbeann_jax.evaluation.interface import get_evaluator
+from mbeann_jax.evaluation.registry import get_evaluator
+from mbeann_jax.evaluation.types import EvalBatch
 from mbeann_jax.genomes.genome import Genome
 from mbeann_jax.genomes.normalizer import usable_episodes
 from mbeann_jax.runs.evolution import (
@@ -217,7 +218,7 @@ def test_without_generation_champions_the_final_generation_is_kept(tmp_path):
 def test_a_hand_written_init_ask_tell_loop_equals_run(grow_config, two_trial_run):
     import pickle
 
-    from mbeann_jax.evaluation.interface import evaluate_batch
+    from mbeann_jax.evaluation.types import evaluate_batch
 
     _, history = two_trial_run
     cfg = grow_config
@@ -300,14 +301,14 @@ def test_generation_statistics_equal_reference_with_one_generation_lag(grow_conf
             genomes += ts.population
             means.append(np.tile(ts.stat.mean.astype(np.float32), (cfg.population, 1)))
             stds.append(np.tile(ts.stat.std.astype(np.float32), (cfg.population, 1)))
-        res = ev.evaluate(
+        batch = EvalBatch(
             transform(genomes),
             np.concatenate(means),
             np.concatenate(stds),
             np.concatenate(seeds),
             np.concatenate(records),
-            cfg.episode_steps,
         )
+        res = ev.evaluate(batch, cfg.episode_steps)
         for k, (old, new) in enumerate(zip(before, state.trials, strict=True)):
             sl = slice(k * cfg.population, (k + 1) * cfg.population)
             np.testing.assert_array_equal(new.fitness, res.returns[sl])  # old normalizer used

@@ -21,7 +21,7 @@ import pytest
 
 import mbeann_jax
 from mbeann_jax import cli, cli_checks, presets
-from mbeann_jax.evaluation.interface import get_evaluator
+from mbeann_jax.evaluation.registry import get_evaluator
 from mbeann_jax.formats import checkpoint as ckpt
 from mbeann_jax.runs import es_files, es_run, evolution
 from mbeann_jax.runs.evolution import TIMING_COLUMNS

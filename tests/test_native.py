@@ -18,6 +18,7 @@ from mbeann_jax.bridge.phenotype import HostNetwork, transform
 from mbeann_jax.envs.native import NativeBatchEnv, reset_states
 from mbeann_jax.envs.tasks import TASK_NAMES, TaskRules, task_spec
 from mbeann_jax.evaluation.native import NativeEvaluator, replay_native, supports
+from mbeann_jax.evaluation.types import EvalBatch
 from mbeann_jax.genomes.genome import Genome
 from mbeann_jax.genomes.mutation import MutationConfig, mutate
 
@@ -123,7 +124,7 @@ def test_evaluator_episodes_equal_gymnasium(task: str) -> None:
     std = rng.uniform(0.5, 2.0, (4, d))
     seeds = np.array([11, 12, 13, 14])
     ev = NativeEvaluator(task, threads=2)
-    res = ev.evaluate(transform(genomes), mean, std, seeds, np.ones(4, bool), 1000)
+    res = ev.evaluate(EvalBatch(transform(genomes), mean, std, seeds, np.ones(4, bool)), 1000)
     ended_early = 0
     for k, g in enumerate(genomes):
         ret, steps, terminated, obs_sum = gymnasium_episode(
@@ -168,11 +169,11 @@ def test_batch_equals_single_episodes() -> None:
     genomes = grow(task, 8, seed=4)
     seeds = np.arange(8) + 40
     ev = NativeEvaluator(task, threads=2)
-    mean, std = np.zeros(11), np.ones(11)
-    batch = ev.evaluate(transform(genomes), mean, std, seeds, np.ones(8, bool), 300)
+    unit = np.zeros(11), np.ones(11)
+    batch = ev.evaluate(EvalBatch.of(transform(genomes), seeds, unit, np.ones(8, bool)), 300)
     assert len(set(batch.lengths.tolist())) > 2  # episodes of many lengths
     for k, g in enumerate(genomes):
-        one = ev.evaluate(transform([g]), mean, std, seeds[k : k + 1], [True], 300)
+        one = ev.evaluate(EvalBatch.of(transform([g]), seeds[k : k + 1], unit, [True]), 300)
         assert one.returns[0] == batch.returns[k]
         assert one.lengths[0] == batch.lengths[k]
         np.testing.assert_array_equal(one.obs_sumsq[0], batch.obs_sumsq[k])
@@ -185,8 +186,9 @@ def test_thread_count_does_not_change_results() -> None:
     seeds = np.arange(12, dtype=np.uint32)
     record = np.arange(12) % 3 == 0
     mean, std = np.zeros((12, 17), np.float32), np.ones((12, 17), np.float32)
-    one = NativeEvaluator(task, threads=1).evaluate(pop, mean, std, seeds, record, 400)
-    two = NativeEvaluator(task, threads=2).evaluate(pop, mean, std, seeds, record, 400)
+    batch = EvalBatch(pop, mean, std, seeds, record)
+    one = NativeEvaluator(task, threads=1).evaluate(batch, 400)
+    two = NativeEvaluator(task, threads=2).evaluate(batch, 400)
     for field in ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count"):
         np.testing.assert_array_equal(getattr(one, field), getattr(two, field))
     # only recorded episodes have statistics, one row per observation acted on
@@ -210,7 +212,8 @@ def test_divergence_is_flagged_and_isolated() -> None:
 
 
 def test_make_evaluator_mujoco_backend() -> None:
-    from mbeann_jax.evaluation.interface import EvalResult, make_evaluator
+    from mbeann_jax.evaluation.registry import make_evaluator
+    from mbeann_jax.evaluation.types import EvalResult
     from mbeann_jax.settings.config import Config
 
     config = Config(
@@ -227,14 +230,7 @@ def test_make_evaluator_mujoco_backend() -> None:
     assert (ev.backend, ev.observation_size, ev.action_size, ev.n_compiles) == ("mujoco", 11, 3, 0)
     assert ev.obs_clip is None  # no normalization: raw observations, no clipping
     pop = transform(grow("Hopper-v5", 4))
-    res = ev.evaluate(
-        pop,
-        np.zeros((4, 11), np.float32),
-        np.ones((4, 11), np.float32),
-        np.arange(4, dtype=np.uint32),
-        np.zeros(4, bool),
-        50,
-    )
+    res = ev.evaluate(EvalBatch.of(pop, np.arange(4), (np.zeros(11), np.ones(11))), 50)
     assert isinstance(res, EvalResult) and res.returns.shape == (4,)
     assert res.env_steps == res.lengths.sum() > 0
     assert supports("Hopper-v5") and not supports("PointReach-v0")
@@ -260,11 +256,11 @@ def test_bad_inputs_raise() -> None:
     ev = NativeEvaluator("Hopper-v5", threads=1)
     pop = transform(grow("Hopper-v5", 2))
     with pytest.raises(ValueError, match="reset_seeds"):
-        ev.evaluate(pop, None, None, np.arange(3), np.zeros(2, bool), 10)
+        ev.evaluate(EvalBatch(pop, np.zeros((2, 11)), np.ones((2, 11)), np.arange(3), [0, 0]), 10)
     with pytest.raises(ValueError, match="inputs"):
-        ev.evaluate(transform(grow("Walker2d-v5", 2)), None, None, [0, 1], [0, 0], 10)
+        ev.evaluate(EvalBatch.of(transform(grow("Walker2d-v5", 2)), [0, 1]), 10)
     with pytest.raises(ValueError, match="norm_std"):
-        ev.evaluate(pop, np.zeros(11), np.zeros(11), np.arange(2), np.zeros(2, bool), 10)
+        ev.evaluate(EvalBatch.of(pop, np.arange(2), (np.zeros(11), np.zeros(11))), 10)
 
 
 @pytest.mark.parametrize("task", ["HalfCheetah-v5", "Walker2d-v5"])
@@ -341,17 +337,21 @@ def test_per_episode_input_clip_equals_each_evaluators_default() -> None:
     pop = transform(genomes)
     seeds = np.arange(4) + 3
     record = np.ones(4, bool)
-    mean, std = np.zeros(17), np.full(17, 0.05)  # small std: inputs leave [-5, 5]
+    normalizer = np.zeros(17), np.full(17, 0.05)  # small std: inputs leave [-5, 5]
     clipped = NativeEvaluator(task, threads=1, obs_clip=5.0)
     raw = NativeEvaluator(task, threads=1, obs_clip=None)
-    mixed = clipped.evaluate(pop, mean, std, seeds, record, 60, input_clip=[5, np.inf, 5, np.inf])
-    a = clipped.evaluate(pop, mean, std, seeds, record, 60)
-    b = raw.evaluate(pop, mean, std, seeds, record, 60)
+
+    def batch(clip=None):
+        return EvalBatch.of(pop, seeds, normalizer, record, clip)
+
+    mixed = clipped.evaluate(batch([5, np.inf, 5, np.inf]), 60)
+    a = clipped.evaluate(batch(), 60)
+    b = raw.evaluate(batch(), 60)
     assert not np.array_equal(a.returns, b.returns)  # the clip matters here
     for k, ref in enumerate((a, b, a, b)):
         assert mixed.returns[k] == ref.returns[k]
         np.testing.assert_array_equal(mixed.obs_sum[k], ref.obs_sum[k])
     with pytest.raises(ValueError, match=r"input_clip must have shape \(4,\)"):
-        clipped.evaluate(pop, mean, std, seeds, record, 5, input_clip=[5.0])
+        clipped.evaluate(batch([5.0]), 5)
     with pytest.raises(ValueError, match="must be > 0"):
-        clipped.evaluate(pop, mean, std, seeds, record, 5, input_clip=[5.0, 0.0, 1.0, np.nan])
+        clipped.evaluate(batch([5.0, 0.0, 1.0, np.nan]), 5)

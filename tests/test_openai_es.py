@@ -218,7 +218,8 @@ def test_a_hand_written_init_ask_tell_loop_equals_the_run(toy_run):
     import pickle
 
     from mbeann_jax.algorithms.openai_es import OpenAIES
-    from mbeann_jax.evaluation.interface import evaluate_batch, get_evaluator
+    from mbeann_jax.evaluation.registry import get_evaluator
+    from mbeann_jax.evaluation.types import evaluate_batch
 
     config, _, history = toy_run
     ev = get_evaluator(config.eval_spec())

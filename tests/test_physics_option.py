@@ -35,15 +35,15 @@ def test_auto_physics_is_warp_on_an_nvidia_gpu_with_warp_lang(monkeypatch, caplo
 
     import jax
 
-    from mbeann_jax.evaluation import interface
+    from mbeann_jax.evaluation import spec
 
-    assert interface.resolve_physics("auto", "Hopper-v5") == "jax"  # the CPU
-    assert interface.resolve_physics("warp", "Hopper-v5") == "warp"
+    assert spec.resolve_physics("auto", "Hopper-v5") == "jax"  # the CPU
+    assert spec.resolve_physics("warp", "Hopper-v5") == "warp"
     monkeypatch.setattr(jax, "devices", lambda *a: [_FakeGPU()])
-    monkeypatch.setattr(interface, "_PHYSICS_SAID", set())
+    monkeypatch.setattr(spec, "_PHYSICS_SAID", set())
     caplog.set_level(logging.INFO, logger="mbeann_jax.evaluation")
-    assert interface.resolve_physics("auto", "Hopper-v5") == "warp"
-    assert interface.resolve_physics("auto", "PointReach-v0") == "jax"  # no MuJoCo model
+    assert spec.resolve_physics("auto", "Hopper-v5") == "warp"
+    assert spec.resolve_physics("auto", "PointReach-v0") == "jax"  # no MuJoCo model
     cfg = presets.paper("Hopper-v5", "mbeann", population=8, backend="mjx")
     assert cfg.resolved().physics == "warp" and cfg.physics == "auto"
     assert cfg.replace(physics="jax").resolved().physics == "jax"
@@ -51,14 +51,14 @@ def test_auto_physics_is_warp_on_an_nvidia_gpu_with_warp_lang(monkeypatch, caplo
     monkeypatch.setattr(
         importlib.util, "find_spec", lambda n, *a: None if n == "warp" else real_find_spec(n, *a)
     )
-    assert interface.resolve_physics("auto", "Walker2d-v5") == "jax"
+    assert spec.resolve_physics("auto", "Walker2d-v5") == "jax"
     said = [r.getMessage() for r in caplog.records]
     assert said == [
         "physics auto: MuJoCo Warp on NVIDIA H100 80GB HBM3",
         "physics auto: MJX's JAX physics on NVIDIA H100 80GB HBM3: warp-lang is not installed "
         "(pip install 'mbeann-jax[gpu]' runs MuJoCo Warp, several times faster)",
     ]
-    assert interface.resolve_physics("auto", "Walker2d-v5") == "jax"
+    assert spec.resolve_physics("auto", "Walker2d-v5") == "jax"
     assert len(caplog.records) == 2  # said once per process
 
 

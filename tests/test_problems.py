@@ -27,9 +27,10 @@ from conftest import grow_genomes
 from mbeann_jax import envs, presets, run
 from mbeann_jax.bridge.phenotype import HostNetwork, transform
 from mbeann_jax.evaluation.function import FunctionEvaluator
-from mbeann_jax.evaluation.interface import EvalSpec, make_evaluator
+from mbeann_jax.evaluation.registry import make_evaluator
+from mbeann_jax.evaluation.spec import EvalSpec
+from mbeann_jax.evaluation.types import EvalBatch
 from mbeann_jax.problems import FitnessProblem, entry_point_of, task_kind
-from mbeann_jax.runs.mbeann_files import env_options_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "problems.md"
@@ -79,15 +80,8 @@ def _extra_problems(mine) -> None:
     mine.NAN_ABOVE_HALF = FitnessProblem(nan_above_half, 2, 1)
 
 
-def _batch(pop_size: int, seeds: np.ndarray):
-    d = 2
-    return dict(
-        norm_mean=np.zeros((pop_size, d), np.float32),
-        norm_std=np.ones((pop_size, d), np.float32),
-        reset_seeds=seeds.astype(np.uint32),
-        record_mask=np.ones(pop_size, bool),
-        max_steps=1,
-    )
+def _batch(population, seeds: np.ndarray) -> EvalBatch:
+    return EvalBatch.of(population, seeds, record_mask=np.ones(len(seeds), bool))
 
 
 def test_fitness_evaluator_matches_a_float64_evaluation_and_ignores_the_batch(mine):
@@ -96,7 +90,7 @@ def test_fitness_evaluator_matches_a_float64_evaluation_and_ignores_the_batch(mi
     ev = make_evaluator(EvalSpec("my_problems:XOR"))
     assert isinstance(ev, FunctionEvaluator) and ev.backend == "function"
     assert (ev.observation_size, ev.action_size) == (2, 1)
-    res = ev.evaluate(population, **_batch(20, np.arange(20)))
+    res = ev.evaluate(_batch(population, np.arange(20)), 1)
 
     host = HostNetwork(population)
     cases = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], float)
@@ -109,7 +103,7 @@ def test_fitness_evaluator_matches_a_float64_evaluation_and_ignores_the_batch(mi
     assert (res.lengths == 1).all() and not res.diverged.any() and (res.obs_count == 0).all()
 
     alone = ev.evaluate(
-        transform(genomes[:5], capacity=population.capacity), **_batch(5, np.arange(5))
+        _batch(transform(genomes[:5], capacity=population.capacity), np.arange(5)), 1
     )
     np.testing.assert_array_equal(alone.returns, res.returns[:5])  # bitwise, batch of 5 vs 20
 
@@ -118,12 +112,12 @@ def test_fitness_keys_and_non_finite_fitness(mine):
     _extra_problems(mine)
     population = transform(grow_genomes(2, 1, count=12, rounds=4, seed=1))
     seeds = np.array([7, 3, 7, 9, 3, 1, 2, 2, 5, 8, 7, 0])
-    keyed = make_evaluator(EvalSpec("my_problems:KEYED")).evaluate(population, **_batch(12, seeds))
+    keyed = make_evaluator(EvalSpec("my_problems:KEYED")).evaluate(_batch(population, seeds), 1)
     want = [float(jax.random.uniform(jax.random.PRNGKey(s))) for s in seeds]
     np.testing.assert_allclose(keyed.returns, want, rtol=1e-6)
 
     res = make_evaluator(EvalSpec("my_problems:NAN_ABOVE_HALF")).evaluate(
-        population, **_batch(12, seeds)
+        _batch(population, seeds), 1
     )
     host = HostNetwork(population)
     _, y = host.step(host.initial_values(), np.ones((12, 2)))
@@ -184,10 +178,10 @@ def test_task_strings_objects_and_their_errors(mine):
     local = FitnessProblem(mine.xor_fitness, 2, 1)  # no module-level name refers to it
     with pytest.raises(ValueError, match="define it at the top level of a module"):
         entry_point_of(local)
-    assert env_options_problem("my_problems:XOR", {"dt": 1}) == (
+    assert envs.env_options_problem("my_problems:XOR", {"dt": 1}) == (
         "my_problems:XOR takes no env_options, got dt"
     )
-    assert "its options are: dt" in env_options_problem("my_problems:PointMass", {"x": 1})
+    assert "its options are: dt" in envs.env_options_problem("my_problems:PointMass", {"x": 1})
 
 
 def test_an_entry_point_is_also_looked_for_in_the_working_directory(tmp_path, monkeypatch):

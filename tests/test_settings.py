@@ -7,6 +7,7 @@ import dataclasses
 import pytest
 
 from mbeann_jax import cli, presets
+from mbeann_jax.evaluation.spec import EvalSpec
 from mbeann_jax.genomes.mutation import MutationConfig
 from mbeann_jax.settings.base import FREE_ON_RESUME, setting_fields
 from mbeann_jax.settings.config import Config, MBEANNSettings
@@ -15,18 +16,20 @@ from mbeann_jax.settings.task import OutputSettings, TaskSettings
 
 
 def test_every_setting_has_one_home_and_reads_through_the_bundle() -> None:
-    groups = [MBEANNSettings, MutationConfig, TaskSettings, OutputSettings]
+    groups = [MBEANNSettings, MutationConfig, TaskSettings, EvalSpec, OutputSettings]
     names = [f.name for g in groups for f in setting_fields(g)]
     assert len(names) == len(set(names)), "a setting is declared in two groups"
     assert set(Config.setting_names()) == set(names)
     es_names = [
-        f.name for g in (ESSettings, TaskSettings, OutputSettings) for f in setting_fields(g)
+        f.name
+        for g in (ESSettings, TaskSettings, EvalSpec, OutputSettings)
+        for f in setting_fields(g)
     ]
     assert sorted(OpenAIESConfig.setting_names()) == sorted(es_names)
 
     cfg = presets.paper("Hopper-v5", "split-mbeann-2", generations=3, threads=2)
     assert cfg.p_node == cfg.search.mutation.p_node == pytest.approx(0.06)
-    assert cfg.threads == cfg.evaluation.threads == 2
+    assert cfg.threads == cfg.evaluation.spec.threads == cfg.eval_spec().threads == 2
     assert cfg.checkpoint_every == cfg.output.checkpoint_every
     assert cfg.mutation_config() is cfg.search.mutation
     with pytest.raises(AttributeError, match="no setting 'wings'"):
@@ -41,7 +44,7 @@ def test_built_by_name_or_from_groups_is_the_same_config() -> None:
         search=MBEANNSettings(
             algorithm="mbeann", population=8, generations=2, mutation=MutationConfig(p_link=0.5)
         ),
-        evaluation=TaskSettings(task="PointReach-v0"),
+        evaluation=TaskSettings(spec=EvalSpec("PointReach-v0")),
         output=OutputSettings(),
     )
     assert by_name == from_groups

@@ -17,7 +17,7 @@ from pathlib import Path
 import jax
 import pytest
 
-from mbeann_jax.evaluation.mjx import pad_batch, select_devices
+from mbeann_jax.evaluation.rollout import pad_batch, select_devices
 from mbeann_jax.runs import distributed
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -123,7 +123,9 @@ def test_sharded_run_equals_single_device_run_and_is_placed_on_four_devices():
         import jax
         import numpy as np
         from mbeann_jax import presets
-        from mbeann_jax.evaluation.mjx import EvalResult, get_evaluator, pad_batch
+        from mbeann_jax.evaluation.registry import get_evaluator
+        from mbeann_jax.evaluation.rollout import pad_batch
+        from mbeann_jax.evaluation.types import EvalBatch, EvalResult
         from mbeann_jax.runs.evolution import run
 
         class PerShard:
@@ -133,11 +135,12 @@ def test_sharded_run_equals_single_device_run_and_is_placed_on_four_devices():
                 self.observation_size, self.action_size = ev.observation_size, ev.action_size
                 self.n_compiles = 0
 
-            def evaluate(self, pop, mean, std, seeds, rec, max_steps, input_clip=None):
-                b = len(seeds)
+            def evaluate(self, batch, max_steps):
+                pop, b = batch.population, len(batch)
                 bp = -(-b // self.d) * self.d
-                clip = np.full(b, np.inf) if input_clip is None else input_clip
-                arrs = (pop.weights, pop.bias, pop.hidden_mask, mean, std, seeds, rec, clip)
+                clip = np.full(b, np.inf) if batch.input_clip is None else batch.input_clip
+                arrs = (pop.weights, pop.bias, pop.hidden_mask, batch.norm_mean,
+                        batch.norm_std, batch.reset_seeds, batch.record_mask, clip)
                 arrs = pad_batch(tuple(np.asarray(a) for a in arrs), bp, record_index=6)
                 parts = []
                 for i in range(self.d):
@@ -145,11 +148,8 @@ def test_sharded_run_equals_single_device_run_and_is_placed_on_four_devices():
                     p = dataclasses.replace(
                         pop, weights=arrs[0][sl], bias=arrs[1][sl], hidden_mask=arrs[2][sl]
                     )
-                    parts.append(
-                        self.ev.evaluate(
-                            p, *(a[sl] for a in arrs[3:7]), max_steps, input_clip=arrs[7][sl]
-                        )
-                    )
+                    part = EvalBatch(p, *(a[sl] for a in arrs[3:]))
+                    parts.append(self.ev.evaluate(part, max_steps))
                 cat = {{
                     f: np.concatenate([getattr(r, f) for r in parts])[:b]
                     for f in ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq",
@@ -241,8 +241,8 @@ def test_episode_queue_sharded_over_two_devices_equals_one_device_lockstep():
         import numpy as np
         from mbeann_jax import presets
         from mbeann_jax.bridge.phenotype import transform
-        from mbeann_jax.evaluation.interface import EvalBatch, evaluate_batch
-        from mbeann_jax.evaluation.mjx import make_evaluator
+        from mbeann_jax.evaluation.types import EvalBatch, evaluate_batch
+        from mbeann_jax.evaluation.registry import make_evaluator
         from mbeann_jax.genomes.genome import Genome
 
         assert jax.device_count() == 2

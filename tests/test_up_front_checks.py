@@ -7,7 +7,7 @@ import re
 import pytest
 
 from mbeann_jax import cli, envs, presets, run
-from mbeann_jax.evaluation.interface import EvalSpec
+from mbeann_jax.evaluation.spec import EvalSpec
 from mbeann_jax.runs import memory
 
 HOPPER_OPTIONS = "its options are: forward_reward_weight, ctrl_cost_weight, healthy_reward"

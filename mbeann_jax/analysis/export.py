@@ -94,7 +94,7 @@ def task_kind(task: str, record: dict[str, Any] | None = None) -> str:
             :class:`~mbeann_jax.envs.TaskImportError`, naming it) or the task is unknown.
     """
     from mbeann_jax import problems
-    from mbeann_jax.evaluation.interface import PAPER_TASKS
+    from mbeann_jax.envs.tasks import PAPER_TASKS
 
     if task in PAPER_TASKS:
         return "gymnasium"

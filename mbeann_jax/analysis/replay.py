@@ -192,7 +192,7 @@ def mjx_returns(
     Returns:
         (episodes,) returns (NaN for diverged episodes).
     """
-    from mbeann_jax.evaluation.interface import get_evaluator
+    from mbeann_jax.evaluation.interface import EvalBatch, get_evaluator
     from mbeann_jax.problems import task_kind
 
     backend = "function" if task_kind(config.task) == "fitness" else "mjx"
@@ -211,11 +211,13 @@ def mjx_returns(
     else:
         mean, std = np.asarray(norm["mean"]), np.asarray(norm["std"])
     res = ev.evaluate(
-        pop,
-        np.broadcast_to(mean.astype(np.float32), (batch, d)),
-        np.broadcast_to(std.astype(np.float32), (batch, d)),
-        (seed + np.arange(batch)).astype(np.uint32),
-        np.zeros(batch, bool),
+        EvalBatch(
+            pop,
+            np.broadcast_to(mean.astype(np.float32), (batch, d)),
+            np.broadcast_to(std.astype(np.float32), (batch, d)),
+            (seed + np.arange(batch)).astype(np.uint32),
+            np.zeros(batch, bool),
+        ),
         int(config.episode_steps if max_steps is None else max_steps),
     )
     return np.where(res.diverged, np.nan, res.returns)[:episodes]

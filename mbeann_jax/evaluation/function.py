@@ -2,7 +2,7 @@
 
 One "episode" per network is one call of the problem's fitness function, mapped over the batch
 with ``jax.vmap`` and compiled with ``jax.jit`` (one program per capacity and padded batch).
-The result follows the evaluator interface (``evaluation.interface``): ``returns`` is the
+The result follows the evaluator contract (``evaluation.types.Evaluator``): ``returns`` is the
 fitness, ``lengths`` is 1, ``diverged`` marks a non-finite fitness (whose return is then 0),
 and no observations are recorded (``obs_count`` 0, so a run's input normalizer stays the
 identity). The per-network key is ``PRNGKey(reset_seed)``, and the batch is padded to a
@@ -20,8 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbeann_jax.bridge.phenotype import Population, forward
-from mbeann_jax.evaluation.interface import EvalResult, EvalSpec, check_call, check_input_clip
 from mbeann_jax.evaluation.rollout import LANE_MULTIPLE, pad_batch
+from mbeann_jax.evaluation.spec import EvalSpec
+from mbeann_jax.evaluation.types import EvalBatch, EvalResult
 from mbeann_jax.problems import FitnessProblem, load
 
 __all__ = ["FunctionEvaluator", "network_forward"]
@@ -109,35 +110,20 @@ class FunctionEvaluator:
         self.n_compiles += 1
         return program, time.perf_counter() - t0
 
-    def evaluate(
-        self,
-        population: Any,
-        norm_mean: np.ndarray,
-        norm_std: np.ndarray,
-        reset_seeds: np.ndarray,
-        record_mask: np.ndarray,
-        max_steps: int,
-        input_clip: np.ndarray | None = None,
-    ) -> EvalResult:
-        """One fitness evaluation per network (the evaluator interface).
+    def evaluate(self, batch: EvalBatch, max_steps: int) -> EvalResult:
+        """One fitness evaluation per network (the evaluator contract).
 
         Args:
-            population: the networks, batch shape (B,).
-            norm_mean: (B, n_inputs), checked for shape only (inputs are not normalized).
-            norm_std: (B, n_inputs), the same.
-            reset_seeds: (B,) uint32, the networks' keys ``PRNGKey(seed)``.
-            record_mask: (B,) bool (nothing is recorded).
+            batch: the networks and their keys ``PRNGKey(reset_seed)``; the normalizer,
+                record mask and input clip are checked, not applied (nothing is recorded).
             max_steps: checked to be >= 1 (one evaluation is one step).
-            input_clip: checked if given (not applied).
 
         Returns:
-            The :class:`~mbeann_jax.evaluation.interface.EvalResult`.
+            The :class:`~mbeann_jax.evaluation.types.EvalResult`.
         """
-        weights = check_call(
-            self, population, norm_mean, norm_std, reset_seeds, record_mask, max_steps
-        )
+        weights, _ = batch.validate(self, max_steps)
+        population = batch.population
         b = weights.shape[0]
-        check_input_clip(input_clip, b, self.obs_clip)
         padded = -(-b // LANE_MULTIPLE) * LANE_MULTIPLE
         program, compile_seconds = self._program(population, padded)
         t0 = time.perf_counter()
@@ -146,7 +132,7 @@ class FunctionEvaluator:
                 weights,
                 np.asarray(population.bias, np.float32),
                 np.asarray(population.hidden_mask, bool),
-                np.asarray(reset_seeds, np.uint32),
+                np.asarray(batch.reset_seeds, np.uint32),
             ),
             padded,
             record_index=-1,

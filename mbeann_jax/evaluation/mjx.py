@@ -1,73 +1,25 @@
 """The MJX evaluator: every episode of a batch (all individuals of all trials) in one jitted call.
 
-:class:`MJXEvaluator` implements the evaluator interface of :mod:`mbeann_jax.evaluation.interface`
-(``backend = "mjx"``) for any ``envs`` brax env, the toy task included; it is built from an
-:class:`~mbeann_jax.evaluation.interface.EvalSpec` and never sees an algorithm's settings.
-
-The lockstep program is :func:`mbeann_jax.evaluation.rollout.build_rollout`: its reset is
-compiled once per batch size B, in parallel with the first rollout; rollouts are cached by
-``(capacity, B)``, so a population of an already seen capacity bucket compiles nothing.
-
-The episode queue
------------------
-A lockstep batch steps every episode until its longest one has ended, which on tasks with
-early termination (Hopper, Walker2d: a robot that falls) spends most of the physics on
-episodes that already ended. When the spec's ``slots`` resolve to S smaller than the padded
-batch (:meth:`MJXEvaluator.slots_for`; ``spec.slots=None`` chooses S with
-``evaluation.queue.default_slots``), the batch runs instead as a queue of episodes over S slots
-(``evaluation.queue.build_queue_rollout``, one program per ``(capacity, B, S)``; by default
-not for a task whose episodes never terminate early, :func:`can_terminate`): at every
-chunk boundary a slot whose episode ended writes its results to that episode's row and takes
-the next episode of the queue, reset from its own seed with its own network, normalizer and
-clip. With several devices S counts the slots of all of them: each device runs its own queue
-of its shard's episodes on S / devices slots (``shard_map``; no communication until the
-results are gathered), and padding rows are never started. With S >= the padded batch the
-lockstep program runs, exactly as without a queue. An episode's arithmetic is the same in
-both programs (element-wise over the slots or the batch), so the results do not depend on S:
-bitwise on the toy task, where S is a multiple of :data:`LANE_MULTIPLE` per device for the
-reason below.
-
-Padding invariance: the network is ``phenotype.forward``, whose weighted sums are accumulated
-in a fixed order that trailing padding cannot change, so a network's outputs are bitwise the
-same at every capacity; a K-trial batch (possibly in a larger bucket) therefore reproduces K
-single-trial runs exactly. Episodes never interact, and every device's batch is padded to a
-multiple of :data:`LANE_MULTIPLE` episodes, so that no episode lands in the scalar remainder of
-an element-wise kernel (which XLA:CPU rounds differently from the vector body): the batch size
-and the device count then do not change an episode either (tested on the toy task with 1 and 4
-devices).
-
-That last guarantee holds for the toy task, not for the MuJoCo tasks: there XLA's float32
-kernels round an episode's physics differently depending on its position in the batch and on
-the batch's size (``benchmarks/results/batch_invariance_cpu.md``: ten HalfCheetah-v5
-episodes of 20 steps returned up to 0.008 differently when four other episodes came first in
-a batch of the same padded size, and up to 0.003 in a batch padded to 32 rather than 16). The
-chaotic dynamics amplify such differences over 1000 steps. So on MJX a run's trials in a
-shared or larger batch take other paths than alone, equally valid ones (each still draws
-exactly its own random numbers), and are not its bitwise copy. The native backend (float64,
-one episode at a time) is bitwise the same in any batch.
+:class:`MJXEvaluator` (``backend = "mjx"``) runs any ``envs`` brax env, the toy task included,
+either in lockstep (``rollout.build_rollout``, programs cached by capacity and padded batch) or,
+when the spec's ``slots`` are fewer than the padded batch, as a queue of episodes over those
+slots (``queue.build_queue_rollout``), sharded over the spec's devices. Why its results do not
+depend on the batch, the slots or the devices (bitwise on the toy task, to float32 rounding on
+the MuJoCo tasks) is in ``docs/architecture.md``.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from mbeann_jax.bridge.phenotype import Population
-from mbeann_jax.evaluation.interface import (
-    EvalResult,
-    EvalSpec,
-    Evaluator,
-    check_call,
-    check_input_clip,
-    get_evaluator,
-    make_evaluator,
-    resolve_backend,
-)
 from mbeann_jax.evaluation.queue import (
     EpisodeInputs,
     build_queue_rollout,
@@ -75,9 +27,8 @@ from mbeann_jax.evaluation.queue import (
     mbeann_network,
     round_slots,
 )
-from mbeann_jax.evaluation.rollout import (  # noqa: F401  (re-exported)
+from mbeann_jax.evaluation.rollout import (
     LANE_MULTIPLE,
-    RolloutCarry,
     build_reset,
     build_rollout,
     can_terminate,
@@ -85,25 +36,22 @@ from mbeann_jax.evaluation.rollout import (  # noqa: F401  (re-exported)
     pad_batch,
     select_devices,
 )
+from mbeann_jax.evaluation.spec import EvalSpec
+from mbeann_jax.evaluation.types import EvalBatch, EvalResult
 
-__all__ = [
-    "LANE_MULTIPLE",
-    "EvalResult",
-    "EvalSpec",
-    "Evaluator",
-    "MJXEvaluator",
-    "RolloutCarry",
-    "SLOT_WORKSPACE",
-    "build_reset",
-    "build_rollout",
-    "can_terminate",
-    "get_evaluator",
-    "make_env",
-    "make_evaluator",
-    "pad_batch",
-    "resolve_backend",
-    "select_devices",
-]
+__all__ = ["SLOT_WORKSPACE", "MJXEvaluator"]
+
+_INPUTS = (
+    "weights",
+    "bias",
+    "hidden_mask",
+    "norm_mean",
+    "norm_std",
+    "input_clip",
+    "reset_seeds",
+    "record_mask",
+)
+_OUTPUTS = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
 
 
 SLOT_WORKSPACE = 4
@@ -166,8 +114,6 @@ class MJXEvaluator:
         self._state_bytes: int | None = None
         self.terminates = can_terminate(self.env)
         if len(self.devices) > 1:
-            from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
             self.mesh = Mesh(np.array(self.devices), ("batch",))
             self._batch_sharding = NamedSharding(self.mesh, PartitionSpec("batch"))
             self._replicated = NamedSharding(self.mesh, PartitionSpec())
@@ -372,8 +318,6 @@ class MJXEvaluator:
 
         if self.mesh is None:
             return run
-        from jax.sharding import PartitionSpec
-
         batch = PartitionSpec("batch")
         return jax.shard_map(
             run,
@@ -435,17 +379,9 @@ class MJXEvaluator:
         """
         return [(k[1], k[2]) for k in self._cache if k[0] in ("rollout", "queue")]
 
-    def evaluate(
-        self,
-        population: Population,
-        norm_mean: np.ndarray,
-        norm_std: np.ndarray,
-        reset_seeds: np.ndarray,
-        record_mask: np.ndarray,
-        max_steps: int,
-        input_clip: np.ndarray | None = None,
-    ) -> EvalResult:
-        """Run one episode per network (see the module docstring for the contract).
+    def evaluate(self, batch: EvalBatch, max_steps: int) -> EvalResult:
+        """Run one episode per network (the :class:`~mbeann_jax.evaluation.types.Evaluator`
+        contract).
 
         The batch is padded to a multiple of ``LANE_MULTIPLE`` x the device count (copies
         of the last episode, not recorded), sharded along the mesh axis ``"batch"`` and the
@@ -453,138 +389,114 @@ class MJXEvaluator:
         those are fewer than the padded batch, as a lockstep batch otherwise.
 
         Args:
-            population: compiled networks, batch shape (B,).
-            norm_mean: (B, obs) normalizer means.
-            norm_std: (B, obs) normalizer standard deviations.
-            reset_seeds: (B,) uint32 reset seeds.
-            record_mask: (B,) bool, episodes whose observations are summed.
+            batch: the episodes (:class:`~mbeann_jax.evaluation.types.EvalBatch`).
             max_steps: episode length limit.
-            input_clip: (B,) per-episode input clip bounds (inf: none), or None for the
-                evaluator's ``obs_clip``.
 
         Returns:
-            The :class:`EvalResult`.
+            The :class:`~mbeann_jax.evaluation.types.EvalResult`.
         """
-        weights = check_call(
-            self, population, norm_mean, norm_std, reset_seeds, record_mask, max_steps
-        )
+        weights, clip = batch.validate(self, max_steps)
         b, n = weights.shape[0], weights.shape[1]
-        clip = check_input_clip(input_clip, b, self.obs_clip)
         b_pad = self.padded_batch(b)
         slots = self.slots_for(b, n)
         if slots is None:
             reset_fn, rollout_fn, compile_seconds = self.compiled(n, b_pad)
         else:
             queue_fn, compile_seconds = self.compiled_queue(n, b_pad, slots)
-
         t0 = time.perf_counter()
-        batched = (
+        population = batch.population
+        arrays = (
             weights,
             np.asarray(population.bias, np.float32),
             np.asarray(population.hidden_mask, bool),
-            np.asarray(norm_mean, np.float32),
-            np.asarray(norm_std, np.float32),
+            np.asarray(batch.norm_mean, np.float32),
+            np.asarray(batch.norm_std, np.float32),
             clip,
-            np.asarray(reset_seeds, np.uint32),
-            np.asarray(record_mask, bool),
+            np.asarray(batch.reset_seeds, np.uint32),
+            np.asarray(batch.record_mask, bool),
         )
-        if slots is not None:
-            return self._evaluate_queue(
-                queue_fn, batched, b, b_pad, slots, int(max_steps), compile_seconds, t0
-            )
-        host = (*pad_batch(batched, b_pad, record_index=7), np.asarray(max_steps, np.int32))
-        if self._batch_sharding is None:
-            arrays = jax.device_put(host)
-        else:
-            shardings = (self._batch_sharding,) * 8 + (self._replicated,)
-            arrays = jax.device_put(host, shardings)
-        jax.block_until_ready(arrays)
-        w, bias, mask, mean, std, clip_d, seeds, record, steps = arrays
-        t1 = time.perf_counter()
-        out = rollout_fn(w, bias, mask, mean, std, clip_d, reset_fn(seeds), record, steps)
-        jax.block_until_ready(out)
-        t2 = time.perf_counter()
-        names = ("weights", "bias", "hidden_mask", "norm_mean", "norm_std", "input_clip")
-        names = (*names, "reset_seeds")
-        self.last_input_sharding = {
-            k: (a.sharding, a.shape)
-            for k, a in zip((*names, "record_mask", "max_steps"), arrays, strict=True)
-        }
-        out_names = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
-        self.last_output_sharding = {
-            k: (a.sharding, a.shape) for k, a in zip((*out_names, "steps_run"), out, strict=True)
-        }
-        ret, length, div, osum, osq, ocount, steps_run = jax.device_get(out)
-        t3 = time.perf_counter()
-        return EvalResult(
-            returns=np.asarray(ret[:b], np.float64),
-            lengths=np.asarray(length[:b], np.int64),
-            diverged=np.asarray(div[:b], bool),
-            obs_sum=np.asarray(osum[:b], np.float64),
-            obs_sumsq=np.asarray(osq[:b], np.float64),
-            obs_count=np.asarray(ocount[:b], np.float64),
-            compile_seconds=compile_seconds,
-            eval_seconds=t2 - t1,
-            transfer_seconds=(t1 - t0) + (t3 - t2),
-            compiled=compile_seconds > 0.0,
-            steps_run=int(steps_run),
-            executed_steps=b_pad * int(steps_run),
-        )
+        padded = pad_batch(arrays, b_pad, record_index=7)
+        steps = np.asarray(max_steps, np.int32)
+        if slots is None:
 
-    def _evaluate_queue(
-        self,
-        queue_fn: Any,
-        batched: tuple[np.ndarray, ...],
-        b: int,
-        b_pad: int,
-        slots: int,
-        max_steps: int,
-        compile_seconds: float,
-        t0: float,
-    ) -> EvalResult:
-        """The queue path of :meth:`evaluate` (the host arrays checked and converted)."""
+            def lockstep(w, bias, mask, mean, std, clip_d, seeds, record, steps):
+                state = reset_fn(seeds)
+                return rollout_fn(w, bias, mask, mean, std, clip_d, state, record, steps)
+
+            host = (*padded, steps)
+            names = (*_OUTPUTS, "steps_run")
+            out, timing = self._device_call(lockstep, host, _INPUTS, names, t0, compile_seconds)
+            steps_run = int(out[6])
+            return _result(out, b, timing, steps_run=steps_run, executed_steps=b_pad * steps_run)
         per_device = b_pad // self.n_devices
         n_valid = np.clip(b - per_device * np.arange(self.n_devices), 0, per_device)
-        host = (
-            *pad_batch(batched, b_pad, record_index=7),
-            n_valid.astype(np.int32),
-            np.asarray(max_steps, np.int32),
+        host = (*padded, n_valid.astype(np.int32), steps)
+        names = (*_OUTPUTS, "queue_chunks", "queue_active_steps")
+        in_names = (*_INPUTS, "queue_episodes")
+        out, timing = self._device_call(queue_fn, host, in_names, names, t0, compile_seconds)
+        chunks = np.asarray(out[6], np.int64)
+        return _result(
+            out,
+            b,
+            timing,
+            steps_run=int(chunks.max()) * self.chunk_steps,
+            executed_steps=int(chunks.sum()) * self.chunk_steps * (slots // self.n_devices),
+            slots=int(slots),
         )
+
+    def _device_call(
+        self,
+        fn: Callable,
+        host: tuple,
+        in_names: tuple[str, ...],
+        out_names: tuple[str, ...],
+        t0: float,
+        compile_seconds: float,
+    ) -> tuple[tuple, dict[str, Any]]:
+        """Put ``host`` on the devices (batch-sharded, the last array, ``max_steps``,
+        replicated), run ``fn`` on it and fetch its outputs; record where the arrays were.
+
+        Returns:
+            ``(outputs on the host, the call's timings as EvalResult fields)``; the transfer
+            time counts from ``t0``, when the host arrays began to be made.
+        """
         if self._batch_sharding is None:
             arrays = jax.device_put(host)
         else:
-            arrays = jax.device_put(host, (self._batch_sharding,) * 9 + (self._replicated,))
+            shardings = (self._batch_sharding,) * (len(host) - 1) + (self._replicated,)
+            arrays = jax.device_put(host, shardings)
         jax.block_until_ready(arrays)
         t1 = time.perf_counter()
-        out = queue_fn(*arrays)
+        out = fn(*arrays)
         jax.block_until_ready(out)
         t2 = time.perf_counter()
-        names = ("weights", "bias", "hidden_mask", "norm_mean", "norm_std", "input_clip")
-        names = (*names, "reset_seeds", "record_mask", "queue_episodes", "max_steps")
+        names = (*in_names, "max_steps")
         self.last_input_sharding = {
             k: (a.sharding, a.shape) for k, a in zip(names, arrays, strict=True)
         }
-        out_names = ("returns", "lengths", "diverged", "obs_sum", "obs_sumsq", "obs_count")
-        out_names = (*out_names, "queue_chunks", "queue_active_steps")
         self.last_output_sharding = {
             k: (a.sharding, a.shape) for k, a in zip(out_names, out, strict=True)
         }
-        ret, length, div, osum, osq, ocount, chunks, _ = jax.device_get(out)
+        host_out = jax.device_get(out)
         t3 = time.perf_counter()
-        chunks = np.asarray(chunks, np.int64)
-        per_device_slots = slots // self.n_devices
-        return EvalResult(
-            returns=np.asarray(ret[:b], np.float64),
-            lengths=np.asarray(length[:b], np.int64),
-            diverged=np.asarray(div[:b], bool),
-            obs_sum=np.asarray(osum[:b], np.float64),
-            obs_sumsq=np.asarray(osq[:b], np.float64),
-            obs_count=np.asarray(ocount[:b], np.float64),
-            compile_seconds=compile_seconds,
-            eval_seconds=t2 - t1,
-            transfer_seconds=(t1 - t0) + (t3 - t2),
-            compiled=compile_seconds > 0.0,
-            steps_run=int(chunks.max()) * self.chunk_steps,
-            executed_steps=int(chunks.sum()) * self.chunk_steps * per_device_slots,
-            slots=int(slots),
-        )
+        return host_out, {
+            "compile_seconds": compile_seconds,
+            "eval_seconds": t2 - t1,
+            "transfer_seconds": (t1 - t0) + (t3 - t2),
+            "compiled": compile_seconds > 0.0,
+        }
+
+
+def _result(out: tuple, b: int, timing: dict[str, Any], **counts: Any) -> EvalResult:
+    """The :class:`EvalResult` of a device call's first six outputs, cut to the B episodes."""
+    ret, length, div, osum, osq, ocount = out[:6]
+    return EvalResult(
+        returns=np.asarray(ret[:b], np.float64),
+        lengths=np.asarray(length[:b], np.int64),
+        diverged=np.asarray(div[:b], bool),
+        obs_sum=np.asarray(osum[:b], np.float64),
+        obs_sumsq=np.asarray(osq[:b], np.float64),
+        obs_count=np.asarray(ocount[:b], np.float64),
+        **timing,
+        **counts,
+    )

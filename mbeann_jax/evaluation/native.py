@@ -1,41 +1,16 @@
-"""Population evaluation on native MuJoCo (``backend="mujoco"``): the CPU fast path.
+"""The native MuJoCo evaluator (``backend="mujoco"``): Gymnasium's exact float64 physics on a CPU.
 
-The same compiled population that the MJX evaluator runs (``phenotype.transform``) is
-evaluated here with Gymnasium's exact float64 physics: every episode of the batch lives in one
-:class:`envs.native.NativeBatchEnv` (``mujoco.batch.Batch``, stepped on ``threads`` native
-threads, bit-identical at any thread count), and the network step runs for the whole batch at
-once on the host. Per environment step:
-
-1. network input ``x = clip((obs - mean) / std, -clip_b, clip_b)`` (per episode mean, std and
-   clip bound ``input_clip``, default ``obs_clip``); ``norm_mean=None`` feeds the raw
-   observation, unclipped unless ``input_clip`` says so, as MBEANN without normalization does;
-2. one synchronous two-phase network step (``docs/algorithm.md``), actions ``a = 2 y - 1``;
-3. one environment step of the episodes still running (finished ones are not stepped).
-
-An episode ends on Gymnasium's termination, on divergence (MuJoCo had to reset the simulation;
-that step pays 0, as on MJX) or after ``max_steps`` steps (truncation). Observation statistics
-(``obs_sum``, ``obs_sumsq``, ``obs_count``) cover the observations fed to the network by the
-episodes of ``record_mask``: the reset observation included, the terminal one not.
-
-The network is ``phenotype.HostNetwork`` (float64 over the links, two ``numpy.bincount`` per
-step for the whole batch), the one host network that the replay of champions in Gymnasium
-(``replay.gymnasium_returns``) runs too, so an episode here equals its replay bit for bit.
-It steps only the running episodes; a finished episode's network is dropped once few enough
-remain. Results never depend on ``threads`` or on which other episodes share the batch.
-The spec's ``slots`` (the MJX episode queue's width) is accepted and ignored: this backend
-already steps only the running episodes, so it has nothing to refill.
-
-Example:
-    >>> ev = NativeEvaluator("Hopper-v5", threads=2)                   # doctest: +SKIP
-    >>> res = ev.evaluate(pop, None, None, seeds, record, max_steps=1000)  # doctest: +SKIP
-    >>> res.returns.shape                                              # doctest: +SKIP
-    (B,)
+:class:`NativeEvaluator` runs the batch's episodes in one ``envs.native.NativeBatchEnv``
+(``mujoco.batch``, stepped on ``threads`` threads, bit-identical at any thread count) and the
+networks on the host (``phenotype.HostNetwork``, the network that the replay of champions in
+Gymnasium runs too, so an episode here equals its replay bit for bit). It steps only the
+running episodes, so results never depend on ``threads``, on the spec's ``slots`` (ignored) or
+on which other episodes share the batch. :func:`replay_native` re-evaluates one genome.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -49,7 +24,8 @@ from mbeann_jax.bridge.phenotype import (
 )
 from mbeann_jax.envs.native import NativeBatchEnv, default_threads
 from mbeann_jax.envs.tasks import TASK_NAMES
-from mbeann_jax.evaluation.interface import EvalResult, EvalSpec, check_input_clip
+from mbeann_jax.evaluation.spec import EvalSpec
+from mbeann_jax.evaluation.types import EvalBatch, EvalResult
 
 __all__ = ["NativeEvaluator", "replay_native", "supports"]
 
@@ -105,15 +81,14 @@ _IGNORED_OPTIONS = ("precision", "max_episode_steps")
 class NativeEvaluator:
     """Evaluates compiled populations on native MuJoCo (float64, Gymnasium's exact physics).
 
-    Implements the evaluator interface of :mod:`mbeann_jax.evaluation.interface` (``backend =
-    "mujoco"``).
+    An :class:`~mbeann_jax.evaluation.types.Evaluator` (``backend = "mujoco"``).
 
     Args:
-        spec: an :class:`~mbeann_jax.evaluation.interface.EvalSpec` (its task, ``env_options``:
-            Gymnasium's
-            keyword arguments of the task plus ``solver_iterations`` / ``ls_iterations``, whose
-            absence keeps Gymnasium's 100 and 50, the exact task; the MJX-only "precision" and
-            "max_episode_steps" are ignored; ``obs_clip`` and ``threads``), or a task name
+        spec: an :class:`~mbeann_jax.evaluation.spec.EvalSpec` (its task, ``env_options``:
+            Gymnasium's keyword arguments of the task plus ``solver_iterations`` /
+            ``ls_iterations``, whose absence keeps Gymnasium's 100 and 50, the exact task; the
+            MJX-only "precision" and "max_episode_steps" are ignored; ``obs_clip`` and
+            ``threads``), or a task name
             for a spec of Gymnasium's defaults built from the keyword arguments.
         threads: native physics threads (overrides the spec's); None for every core.
         obs_clip: input clip bound when ``spec`` is a task name (5 in OpenAI-ES); None for none.
@@ -131,7 +106,7 @@ class NativeEvaluator:
 
     Example:
         >>> ev = NativeEvaluator("HalfCheetah-v5", threads=1)            # doctest: +SKIP
-        >>> res = ev.evaluate(pop, mean, std, seeds, record, 1000)       # doctest: +SKIP
+        >>> res = ev.evaluate(EvalBatch.of(pop, seeds, (mean, std)), 1000)  # doctest: +SKIP
     """
 
     backend = "mujoco"
@@ -187,61 +162,25 @@ class NativeEvaluator:
             self._env = NativeBatchEnv(self.task, nsim, threads=self.threads, **self.task_options)
         return self._env
 
-    def evaluate(
-        self,
-        population: Any,
-        norm_mean: Any,
-        norm_std: Any,
-        reset_seeds: Any,
-        record_mask: Any,
-        max_steps: int,
-        input_clip: Any = None,
-    ) -> EvalResult:
-        """Run one episode per network of the population and return returns and statistics.
+    def evaluate(self, batch: EvalBatch, max_steps: int) -> EvalResult:
+        """Run one episode per network (the :class:`~mbeann_jax.evaluation.types.Evaluator`
+        contract): episode b starts from the state of
+        ``gymnasium.make(task).reset(seed=batch.reset_seeds[b])``.
 
         Args:
-            population: a compiled population with batch shape (B,) (``weights (B, N, N)``,
-                ``bias``, ``hidden_mask``, ``n_inputs``, ``n_outputs``; numpy or JAX arrays).
-            norm_mean: (B, D) or (D,) normalizer means, or None for raw observations.
-            norm_std: (B, D) or (D,) normalizer standard deviations (None with ``norm_mean``).
-            reset_seeds: (B,) non-negative integer seeds; episode b starts from the state of
-                ``gymnasium.make(task).reset(seed=reset_seeds[b])``.
-            record_mask: (B,) bool, episodes whose observations enter the statistics.
+            batch: the episodes (numpy or JAX arrays; computed in float64).
             max_steps: episode length limit (truncation), >= 1.
-            input_clip: (B,) per-episode clip bounds of the network input (inf: none), or
-                None for ``obs_clip`` on normalized inputs (raw observations are not clipped).
 
         Returns:
-            A :class:`EvalResult`.
+            A :class:`~mbeann_jax.evaluation.types.EvalResult`.
         """
-        weights = np.asarray(population.weights)
-        if weights.ndim != 3:
-            raise ValueError(f"population must have batch shape (B,), got {weights.shape[:-2]}")
-        b = weights.shape[0]
-        d = self.observation_size
-        if population.n_inputs != d or population.n_outputs != self.action_size:
-            raise ValueError(
-                f"population has {population.n_inputs} inputs and {population.n_outputs} "
-                f"outputs; {self.task} needs {d} and {self.action_size}"
-            )
-        mean, std = _normalizer(norm_mean, norm_std, b, d)
-        seeds = np.asarray(reset_seeds)
-        record = np.asarray(record_mask, dtype=bool)
-        if seeds.shape != (b,) or record.shape != (b,):
-            raise ValueError(
-                f"reset_seeds and record_mask must have shape ({b},), got {seeds.shape} and "
-                f"{record.shape}"
-            )
-        max_steps = int(max_steps)
-        if max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-        if input_clip is not None:
-            clip = check_input_clip(input_clip, b, None, np.float64)
-        elif mean is not None and self.obs_clip is not None:
-            clip = np.full(b, self.obs_clip)
-        else:
-            clip = None
-
+        _, clip = batch.validate(self, max_steps, np.float64)
+        population = batch.population
+        b, d = len(batch), self.observation_size
+        mean = np.asarray(batch.norm_mean, np.float64)
+        std = np.asarray(batch.norm_std, np.float64)
+        seeds = np.asarray(batch.reset_seeds)
+        record = np.asarray(batch.record_mask, dtype=bool)
         start = time.perf_counter()
         env = self.env(b)
         net = _RunningNetworks(population)
@@ -254,19 +193,14 @@ class NativeEvaluator:
 
         rows = np.arange(b)
         obs = env.reset(seeds)
-        for _ in range(max_steps):
+        for _ in range(int(max_steps)):
             rec = record[rows]
             if rec.any():
                 recorded, seen = rows[rec], obs[rec]
                 obs_sum[recorded] += seen
                 obs_sumsq[recorded] += np.square(seen)
                 obs_count[recorded] += 1.0
-            x = network_inputs(
-                obs,
-                None if mean is None else mean[rows],
-                None if std is None else std[rows],
-                None if clip is None else clip[rows, None],
-            )
+            x = network_inputs(obs, mean[rows], std[rows], clip[rows, None])
             action = net.act(x, rows)
             out = env.step(action, ids=None if rows.shape[0] == b else rows)
             reward = np.where(out.diverged, 0.0, out.reward["reward"])
@@ -292,51 +226,6 @@ class NativeEvaluator:
             eval_seconds=time.perf_counter() - start,
         )
 
-    def evaluate_genomes(
-        self,
-        genomes: Sequence[Any],
-        norm_mean: Any,
-        norm_std: Any,
-        reset_seeds: Any,
-        max_steps: int,
-        record_mask: Any = None,
-    ) -> EvalResult:
-        """Compile genomes and evaluate them (one episode each).
-
-        Args:
-            genomes: ``mbeann_jax.genomes.genome.Genome`` objects of this task's sizes.
-            norm_mean: see :meth:`evaluate`.
-            norm_std: see :meth:`evaluate`.
-            reset_seeds: (len(genomes),) seeds.
-            max_steps: episode length limit.
-            record_mask: (len(genomes),) bool; None records nothing.
-
-        Returns:
-            A :class:`EvalResult`.
-        """
-        population = transform(list(genomes))
-        if record_mask is None:
-            record_mask = np.zeros(len(genomes), bool)
-        return self.evaluate(population, norm_mean, norm_std, reset_seeds, record_mask, max_steps)
-
-
-def _normalizer(mean: Any, std: Any, b: int, d: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-    if mean is None and std is None:
-        return None, None
-    if mean is None or std is None:
-        raise ValueError("norm_mean and norm_std must both be given or both be None")
-    mean = np.broadcast_to(np.asarray(mean, np.float64), (b, d)) if np.ndim(mean) < 2 else mean
-    std = np.broadcast_to(np.asarray(std, np.float64), (b, d)) if np.ndim(std) < 2 else std
-    mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
-    if mean.shape != (b, d) or std.shape != (b, d):
-        raise ValueError(
-            f"norm_mean and norm_std must have shape ({b}, {d}) or ({d},), got {mean.shape} "
-            f"and {std.shape}"
-        )
-    if not np.all(std > 0):
-        raise ValueError("norm_std must be positive everywhere")
-    return mean, std
-
 
 def replay_native(
     genome: Any,
@@ -354,9 +243,8 @@ def replay_native(
     Episode k starts from the state of ``gymnasium.make(task).reset(seed=seed + k)``. The
     network is ``phenotype.HostNetwork``, so the returns equal those of
     ``mbeann_jax.analysis.replay.gymnasium_returns`` (the same genome played in
-    ``gymnasium.make(task)``
-    one episode at a time) bit for bit, only faster: the episodes run as one batch on
-    ``threads`` threads.
+    ``gymnasium.make(task)`` one episode at a time) bit for bit, only faster: the episodes run
+    as one batch on ``threads`` threads.
 
     Args:
         genome: the champion ``Genome``.
@@ -379,12 +267,11 @@ def replay_native(
     episodes = int(episodes)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if normalizer is None:
-        mean = std = None
-    elif isinstance(normalizer, dict):
-        mean, std = normalizer["mean"], normalizer["std"]
-    else:
-        mean, std = normalizer.mean, normalizer.std
+    if isinstance(normalizer, dict):
+        normalizer = normalizer["mean"], normalizer["std"]
+    elif normalizer is not None:
+        normalizer = normalizer.mean, normalizer.std
     evaluator = NativeEvaluator(task, threads=threads, obs_clip=obs_clip, **task_options)
     seeds = int(seed) + np.arange(episodes)
-    return evaluator.evaluate_genomes([genome] * episodes, mean, std, seeds, max_steps)
+    batch = EvalBatch.of(transform([genome] * episodes), seeds, normalizer)
+    return evaluator.evaluate(batch, max_steps)

@@ -21,8 +21,7 @@ from typing import Any
 import numpy as np
 
 from mbeann_jax.algorithms.mbeann import Champion, History, MBEANNState, TrialState, append_csv
-from mbeann_jax.envs import TaskImportError
-from mbeann_jax.evaluation.interface import env_options_problem
+from mbeann_jax.envs import TaskImportError, env_options_problem
 from mbeann_jax.formats import checkpoint as ckpt
 from mbeann_jax.formats.files import OPENAI_ES_FORMAT, FileError, run_record
 from mbeann_jax.genomes.genome import Genome

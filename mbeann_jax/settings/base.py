@@ -21,35 +21,7 @@ import math
 from collections.abc import Iterator
 from typing import Any, ClassVar
 
-MISSING = dataclasses.MISSING
-
-
-def setting(
-    default: Any = MISSING,
-    help: str = "",  # noqa: A002
-    *,
-    choices: tuple | None = None,
-    absent: Any = MISSING,
-    **kw: Any,
-):
-    """A dataclass field that is a user setting: its default, help text and choices.
-
-    Args:
-        default: the default value (a dict default is copied per instance).
-        help: one line for ``--help`` and the docs.
-        choices: the allowed values, if a fixed set.
-        absent: the value of a stored record (``config.json``, a checkpoint) that lacks the
-            setting, when that differs from ``default``: what the releases before the setting
-            existed did.
-        **kw: further :func:`dataclasses.field` arguments.
-
-    Returns:
-        The field.
-    """
-    metadata = {"help": help, "choices": choices, "absent": absent}
-    if isinstance(default, dict):
-        return dataclasses.field(default_factory=lambda: dict(default), metadata=metadata, **kw)
-    return dataclasses.field(default=default, metadata=metadata, **kw)
+from mbeann_jax.evaluation.spec import MISSING, setting  # noqa: F401  (setting: re-exported)
 
 
 def setting_fields(group: type) -> list[dataclasses.Field]:
@@ -162,7 +134,7 @@ class Bundle:
             **changes: spec fields to change (e.g. ``backend="mjx"``).
 
         Returns:
-            The :class:`~mbeann_jax.evaluation.interface.EvalSpec`.
+            The :class:`~mbeann_jax.evaluation.spec.EvalSpec`.
         """
         search, evaluation = self.search, self.evaluation  # type: ignore[attr-defined]
         return evaluation.eval_spec(search.normalize, **changes)
@@ -270,9 +242,9 @@ class Bundle:
             The settings (``self`` when nothing is left to resolve).
         """
         evaluation = self.evaluation  # type: ignore[attr-defined]
-        if evaluation.physics != "auto":
+        if evaluation.spec.physics != "auto":
             return self
-        return self.replace(physics=evaluation.resolved().physics)
+        return self.replace(physics=evaluation.resolved().spec.physics)
 
     def replace(self, **changes: Any) -> Any:
         """A validated copy with some settings changed.

@@ -23,7 +23,7 @@ A config holds one settings group per concern (``mbeann_jax.settings.base``):
   split, normalization, and the mutation rules (``search.mutation``, a
   :class:`~mbeann_jax.genomes.mutation.MutationConfig`);
 * ``evaluation`` (:class:`~mbeann_jax.settings.task.TaskSettings`): the task, the physics, the
-  backend and the hardware (what the evaluation spec is made from);
+  backend and the hardware (its ``spec``, an :class:`~mbeann_jax.evaluation.spec.EvalSpec`);
 * ``output`` (:class:`~mbeann_jax.settings.task.OutputSettings`): checkpoint cadence, champions.
 
 It reads and is built by setting name (``cfg.population``, ``Config(task=..., ...)``,
@@ -37,13 +37,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from mbeann_jax.evaluation.interface import (  # noqa: F401  (PAPER_TASKS, TOY_TASKS: re-exported)
-    BACKEND_NAMES,
-    PAPER_TASKS,
-    TOY_TASKS,
-    EvalSpec,
-    known_tasks,
-)
+from mbeann_jax.envs import TOY_TASKS, known_tasks  # noqa: F401  (re-exported)
+from mbeann_jax.envs.tasks import PAPER_TASKS  # noqa: F401  (re-exported)
 from mbeann_jax.genomes.mutation import MutationConfig
 from mbeann_jax.settings.base import (
     Bundle,
@@ -59,8 +54,6 @@ ALGORITHMS: tuple[str, ...] = ("mbeann", "in-mbeann", "split-mbeann", "split-mbe
 """The algorithm names (lower case, as on the command line)."""
 
 SPLIT_ALGORITHMS: tuple[str, ...] = ("split-mbeann", "split-mbeann-2")
-
-BACKENDS: tuple[str, ...] = BACKEND_NAMES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,7 +143,7 @@ class Config(Bundle):
     evaluation: TaskSettings
     output: OutputSettings
 
-    NESTED = {"search": ("mutation",)}
+    NESTED = {"search": ("mutation",), "evaluation": ("spec",)}
     REQUIRED = ("task", "algorithm", "population", "generations")
 
     @property

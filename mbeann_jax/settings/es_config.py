@@ -79,6 +79,7 @@ class OpenAIESConfig(Bundle):
     evaluation: TaskSettings
     output: OutputSettings
 
+    NESTED = {"evaluation": ("spec",)}
     REQUIRED = ("task", "pairs", "generations")
     KIND = "OpenAI-ES"
 
@@ -140,18 +141,15 @@ def from_mbeann_config(config: Any, **overrides: Any) -> OpenAIESConfig:
       >>> from_mbeann_config(presets.paper("Hopper-v5", "in-mbeann", generations=5)).pairs
       250
     """
+    shared = [f.name for g, _, f in OpenAIESConfig._layout() if g in ("evaluation", "output")]
     settings: dict[str, Any] = {
-        **config.evaluation.__dict__,
-        **config.output.__dict__,
+        **{name: getattr(config, name) for name in shared},
         "pairs": max(1, int(config.population) // 2),
         "generations": int(config.generations),
         "calc_obstat_prob": float(config.calc_obstat_prob),
     }
     settings["env_options"] = dict(config.env_options)
     overrides = {k: v for k, v in overrides.items() if v is not None}
-    unknown = sorted(set(overrides) - set(OpenAIESConfig.setting_names()))
-    if unknown:
-        raise ValueError(f"unknown OpenAI-ES setting(s): {', '.join(unknown)}")
     settings.update(overrides)
     return OpenAIESConfig(**settings)
 
@@ -189,8 +187,5 @@ def preset(task: str, **overrides: Any) -> OpenAIESConfig:
     for name in ("episode_steps", "chunk_steps"):
         if name in base:
             settings[name] = base[name]
-    unknown = sorted(set(overrides) - set(OpenAIESConfig.setting_names()))
-    if unknown:
-        raise ValueError(f"unknown OpenAI-ES setting(s): {', '.join(unknown)}")
     settings.update(overrides)
     return OpenAIESConfig(**settings)
