@@ -21,6 +21,9 @@ import os
 import sys
 from typing import Any
 
+from . import tasks
+from .quiet import MJX_IMPORT_LINES, output_to_log
+
 __all__ = [
     "TOY_TASKS",
     "TaskImportError",
@@ -132,8 +135,6 @@ class TaskImportError(ValueError):
 def _import_task_module(name: str) -> Any:
     """Import a task's module; mujoco-mjx's "Failed to import warp" lines (printed if the
     module imports brax or mujoco-mjx without a working Warp) go to the log."""
-    from .quiet import MJX_IMPORT_LINES, output_to_log
-
     with output_to_log(f"import of {name}", only=MJX_IMPORT_LINES):
         return importlib.import_module(name)
 
@@ -265,7 +266,7 @@ def make(name: str, **options: Any) -> Any:
         env = factory
     if own:
         return env
-    from .adapt import adapt_env
+    from .adapt import adapt_env  # imports JAX: only for an env of your own
 
     return adapt_env(env, name)
 
@@ -318,8 +319,6 @@ def env_options_problem(task: str, options: Any) -> str | None:
         >>> env_options_problem("Hopper-v5", {"dtt": 2})[:40]
         'Hopper-v5 has no option(s) dtt; its opti'
     """
-    from . import tasks  # numpy: kept out of the registry's import
-
     if not isinstance(options, dict) or not isinstance(task, str):
         return None  # the settings' own validation reports these
     if task in tasks.TASK_NAMES:

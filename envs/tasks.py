@@ -1,20 +1,10 @@
 """The Gymnasium v5 task rules, written once and shared by every physics backend.
 
-This module holds what makes HalfCheetah-v5, Hopper-v5 and Walker2d-v5 *those* tasks, apart
-from the physics itself: the model file, the frame skip, the reset noise, the observation, the
-health test, the termination rule and every reward term. Both the MJX backend
-(`envs.mjx_env`) and the native MuJoCo backend (`envs.native`) call into it, so a rule is
-never written twice.
-
-Every rule is a function of arrays and an array namespace `xp` (`numpy` or `jax.numpy`), with
-any number of leading batch dimensions. The arithmetic follows Gymnasium 1.4.0's
-`gymnasium/envs/mujoco/{half_cheetah,hopper,walker2d}_v5.py` operation by operation, so a
-float64 backend reproduces Gymnasium's numbers to rounding (about 1e-12).
-
-Reset noise is data, not code: `TaskRules.qpos_noise` and `TaskRules.qvel_noise` name the
-distribution and scale, and each backend draws them with its own random generator, qpos noise
-first and qvel noise second, as Gymnasium does. `TaskRules.sample_reset` is the numpy version
-that reproduces Gymnasium's draws exactly from a `numpy.random.Generator`.
+What makes HalfCheetah-v5, Hopper-v5 and Walker2d-v5 those tasks apart from the physics: the
+model file, frame skip, reset noise, observation, health test, termination and reward terms.
+Every rule is a function of arrays and an array namespace `xp` (`numpy` or `jax.numpy`) that
+follows Gymnasium 1.4.0's arithmetic operation by operation, so the MJX (`envs.mjx_env`) and
+native (`envs.native`) backends reproduce Gymnasium's numbers to rounding.
 
 Example:
     >>> import numpy as np
@@ -26,6 +16,7 @@ Example:
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from dataclasses import dataclass
 from typing import Any
@@ -78,8 +69,6 @@ def gymnasium_asset_dir() -> str:
     Returns:
         The absolute path `.../site-packages/gymnasium/envs/mujoco/assets`.
     """
-    import importlib.util
-
     spec = importlib.util.find_spec("gymnasium")
     if spec is None or spec.origin is None:
         raise ValueError("gymnasium is not installed; it provides the task XML files")

@@ -175,12 +175,10 @@ class MJXEvaluator:
 
         ``spec.slots`` rounded up to a multiple of ``LANE_MULTIPLE`` x the device count
         (``evaluation.queue.round_slots``), or with ``spec.slots=None`` the default: lockstep
-        for a task whose episodes never terminate early (:func:`can_terminate`; HalfCheetah:
-        every episode runs to the step limit, so a queue would only run the batch in several
-        waves), else ``evaluation.queue.default_slots`` (on a CPU an eighth of the batch, at
-        least 64; on an accelerator the whole batch, where a loop step's cost is mostly fixed;
-        within half an accelerator's memory when it is known, whole blocks of 16 per device).
-        S counts the slots of all devices.
+        for a task whose episodes never terminate early (``rollout.can_terminate``: a queue
+        would only run the batch in several waves), else ``evaluation.queue.default_slots``
+        (within half an accelerator's memory when it is known). S counts the slots of all
+        devices.
 
         Args:
             batch: number of episodes B.

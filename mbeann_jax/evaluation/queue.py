@@ -1,41 +1,12 @@
 """Continuous batching: a queue of episodes run over a fixed set of device slots.
 
-A generation's episodes end at very different steps on tasks with early termination (a Hopper
-that falls ends after a few dozen steps, one that hops runs 1000). Stepping the whole batch in
-lockstep until its longest episode ends spends most of the physics on episodes that already
-ended. Here all E episodes of a call wait in a queue and ``S`` slots each run one of them:
-
-* every chunk of ``chunk_steps`` steps (one ``lax.scan``) steps all S slots with ``vmap``;
-  a slot whose episode has ended (termination, truncation at ``max_steps``, divergence) is
-  frozen for the rest of the chunk;
-* at each chunk boundary the slots whose episode ended write its results to the episode's own
-  row of the outputs and take the next episodes of the queue, in slot order: the environment
-  starts from that episode's own reset state, the node state is zeroed, and the slot takes the
-  episode's network, normalizer and input clip;
-* a ``lax.while_loop`` runs chunks until the queue is empty and every slot has finished.
-
-Every episode is reset once, in one batched reset of all E episodes before the loop (from its
-own seed, as a lockstep batch resets), and a refill gathers the reset states of the episodes it
-starts. Resetting the S slots inside the loop instead would compute S resets at every refill
-that starts any episode, most of them discarded: about one reset (an MJX reset is an
-``mjx.forward``, roughly a step) per slot per chunk. The reset states take the memory of E
-environment states, as the lockstep batch's do; a physics step's temporaries, which are larger,
-exist for the S slots only.
-
-An episode's outcome depends only on its own network, seed, normalizer and clip: never on S,
-on the queue order or on the slot it ran in (the per-step arithmetic is that of a lockstep
-batch, element-wise over slots). With ``S >= E`` every episode starts in the first refill and
-the loop is a lockstep batch that stops once all episodes have ended. Refilling only at chunk
-boundaries wastes at most ``chunk_steps - 1`` slot-steps per episode, and the final chunks of a
-call, when the queue is empty, run with slots idle; both are what ``executed_slot_steps``
-against ``active_slot_steps`` measures.
-
-Episode semantics are the evaluator's (``mbeann_jax.evaluation.interface``): the node state
-starts at 0; the network sees ``clip((obs - mean) / std, -clip, clip)`` and the action
-``2 y - 1`` goes to ``env.step``; a step's reward counts if the episode was running before it
-and the step did not diverge; ``lengths`` counts the steps taken, the ending one included; the
-recorded observation sums cover the observations the network acted on (finite ones, recorded
-episodes only).
+All E episodes of a call wait in a queue and S slots each run one: every chunk of
+``chunk_steps`` steps steps all S slots, and at each chunk boundary a slot whose episode ended
+writes its results to the episode's own row and takes the next episode (its reset state,
+network, normalizer and clip), so finished episodes are not stepped on until the longest one
+ends. An episode's outcome never depends on S, the queue order or its slot; when a queue pays
+off against the lockstep batch, and how :func:`default_slots` chooses S, is in
+``docs/scaling.md``.
 """
 
 from __future__ import annotations
@@ -46,7 +17,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mbeann_jax.bridge.phenotype import Population, forward, network_inputs, outputs_to_actions
+from mbeann_jax.evaluation.rollout import episode_step, network_step, where_active
 
 
 class EpisodeInputs(NamedTuple):
@@ -210,15 +181,6 @@ def round_slots(slots: int, n_devices: int = 1, multiple: int = 16) -> int:
     return -(-int(slots) // unit) * unit
 
 
-def _where(mask: jax.Array, new: Any, old: Any) -> Any:
-    """``where(mask, new, old)`` on every leaf, ``mask`` broadcast over trailing axes."""
-
-    def pick(n, o):
-        return jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o)
-
-    return jax.tree_util.tree_map(pick, new, old)
-
-
 def _take(tree: Any, index: jax.Array) -> Any:
     return jax.tree_util.tree_map(lambda a: a[index], tree)
 
@@ -240,15 +202,10 @@ def mbeann_network(
         ``(net_step, net_init)``.
     """
 
-    def net_step(params, state, x):
-        w, b, m = params
-        net = Population(w, b, m, n_inputs=n_inputs, n_outputs=n_outputs, capacity=w.shape[-1])
-        return forward(net, state, x)
-
     def net_init(params):
         return jnp.zeros(params[1].shape, jnp.float32)
 
-    return net_step, net_init
+    return network_step(n_inputs, n_outputs), net_init
 
 
 def build_queue_rollout(
@@ -278,27 +235,71 @@ def build_queue_rollout(
         raise ValueError(f"slots must be >= 1, got {slots}")
     if int(chunk_steps) < 1:
         raise ValueError(f"chunk_steps must be >= 1, got {chunk_steps}")
-    n_slots, n_chunk = int(slots), int(chunk_steps)
-    v_net = jax.vmap(net_step)
-    v_init = jax.vmap(net_init)
-    v_step = jax.vmap(env.step)
-    v_reset = jax.vmap(lambda seed: env.reset(jax.random.PRNGKey(seed)))
-    f32 = jnp.float32
+    program = _Program(
+        jax.vmap(net_step),
+        jax.vmap(net_init),
+        jax.vmap(env.step),
+        jax.vmap(lambda seed: env.reset(jax.random.PRNGKey(seed))),
+        int(slots),
+        int(chunk_steps),
+    )
 
     def rollout(
         inputs: EpisodeInputs, max_steps: jax.Array, n_valid: jax.Array | None = None
     ) -> tuple[EpisodeOutputs, QueueStats]:
         n_episodes = inputs.seeds.shape[0]
         queued = jnp.asarray(n_episodes if n_valid is None else n_valid, jnp.int32)
-        queued = jnp.clip(queued, 0, n_episodes)
-        obs_dim = inputs.mean.shape[-1]
         # Row E of every input is a copy of row 0: what an idle slot holds.
         padded = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, a[:1]], axis=0), inputs)
+        call = _Call(
+            program,
+            max_steps,
+            jnp.clip(queued, 0, n_episodes),
+            n_episodes,
+            padded,
+            program.v_reset(padded.seeds),  # (E + 1) states, every episode reset once
+            jnp.zeros((program.n_slots, inputs.mean.shape[-1]), jnp.float32),
+        )
+        c = jax.lax.while_loop(call.busy, call.chunk, call.refill(call.initial()))
+        outputs = jax.tree_util.tree_map(lambda a: a[:n_episodes], c.out)
+        stats = QueueStats(
+            chunks=c.chunks,
+            executed_slot_steps=c.chunks * (program.n_chunk * program.n_slots),
+            active_slot_steps=c.active_steps,
+        )
+        return outputs, stats
+
+    return rollout
+
+
+class _Program(NamedTuple):
+    """What a queue program is built from: the batched functions and its sizes."""
+
+    v_net: Any
+    v_init: Any
+    v_step: Any
+    v_reset: Any
+    n_slots: int
+    n_chunk: int
+
+
+class _Call(NamedTuple):
+    """One traced call of a queue program: its inputs and the loop's pieces."""
+
+    program: _Program
+    max_steps: jax.Array
+    queued: jax.Array  # () int32: the episodes of the queue (padding rows excluded)
+    n_episodes: int
+    padded: EpisodeInputs  # E + 1 rows
+    reset_states: Any  # E + 1 env states
+    zeros_obs: jax.Array  # (S, obs)
+
+    def initial(self) -> _Slots:
+        """Every slot idle, holding row E; the outputs zero."""
+        n_slots, n_episodes, f32 = self.program.n_slots, self.n_episodes, jnp.float32
+        obs_dim = self.zeros_obs.shape[-1]
         idle = jnp.full((n_slots,), n_episodes, jnp.int32)
-        first = _take(padded, idle)
-        reset_states = v_reset(padded.seeds)  # (E + 1) states, every episode reset once
-        env0 = _take(reset_states, idle)
-        zeros_obs = jnp.zeros((n_slots, obs_dim), f32)
+        first = _take(self.padded, idle)
         out = EpisodeOutputs(
             returns=jnp.zeros((n_episodes + 1,), f32),
             lengths=jnp.zeros((n_episodes + 1,), jnp.int32),
@@ -307,11 +308,11 @@ def build_queue_rollout(
             obs_sumsq=jnp.zeros((n_episodes + 1, obs_dim), f32),
             obs_count=jnp.zeros((n_episodes + 1,), f32),
         )
-        carry = _Slots(
+        return _Slots(
             episode=idle,
             running=jnp.zeros((n_slots,), bool),
-            env=env0,
-            net=v_init(first.params),
+            env=_take(self.reset_states, idle),
+            net=self.program.v_init(first.params),
             params=first.params,
             mean=first.mean,
             std=first.std,
@@ -320,8 +321,8 @@ def build_queue_rollout(
             ret=jnp.zeros((n_slots,), f32),
             length=jnp.zeros((n_slots,), jnp.int32),
             div=jnp.zeros((n_slots,), bool),
-            osum=zeros_obs,
-            osq=zeros_obs,
+            osum=self.zeros_obs,
+            osq=self.zeros_obs,
             ocount=jnp.zeros((n_slots,), f32),
             head=jnp.zeros((), jnp.int32),
             chunks=jnp.zeros((), jnp.int32),
@@ -329,107 +330,90 @@ def build_queue_rollout(
             out=out,
         )
 
-        def active_of(c: _Slots) -> jax.Array:
-            return c.running & (c.length < max_steps)
+    def active(self, c: _Slots) -> jax.Array:
+        return c.running & (c.length < self.max_steps)
 
-        def one_step(c: _Slots, _: Any) -> tuple[_Slots, None]:
-            obs = c.env.obs
-            active = active_of(c)
-            x = network_inputs(obs, c.mean, c.std, c.clip[:, None])
-            net, y = v_net(c.params, c.net, x.astype(f32))
-            nxt = v_step(c.env, outputs_to_actions(y))
-            reward = nxt.reward.astype(f32)
-            div = (
-                (nxt.info["diverged"] > 0)
-                | ~jnp.isfinite(reward)
-                | ~jnp.all(jnp.isfinite(nxt.obs), axis=-1)
-            )
-            rec = active & c.record & jnp.all(jnp.isfinite(obs), axis=-1)
-            obs_r = jnp.where(rec[:, None], obs, 0.0)
-            ended = (nxt.done > 0) | div
-            c = c._replace(
-                env=_where(active, nxt, c.env),
-                net=_where(active, net, c.net),
-                running=c.running & ~(active & ended),
-                ret=c.ret + jnp.where(active & ~div, reward, 0.0),
-                length=c.length + active.astype(jnp.int32),
-                div=c.div | (active & div),
-                osum=c.osum + obs_r,
-                osq=c.osq + obs_r * obs_r,
-                ocount=c.ocount + rec.astype(f32),
-                active_steps=c.active_steps + jnp.sum(active, dtype=jnp.int32),
-            )
-            return c, None
-
-        def write_out(c: _Slots, finished: jax.Array) -> EpisodeOutputs:
-            row = jnp.where(finished, c.episode, n_episodes)
-            o = c.out
-            return EpisodeOutputs(
-                returns=o.returns.at[row].set(c.ret),
-                lengths=o.lengths.at[row].set(c.length),
-                diverged=o.diverged.at[row].set(c.div),
-                obs_sum=o.obs_sum.at[row].set(c.osum),
-                obs_sumsq=o.obs_sumsq.at[row].set(c.osq),
-                obs_count=o.obs_count.at[row].set(c.ocount),
-            )
-
-        def start(c: _Slots, free: jax.Array) -> _Slots:
-            rank = jnp.cumsum(free.astype(jnp.int32)) - 1
-            wanted = c.head + rank
-            episode = jnp.where(free, jnp.where(wanted < queued, wanted, n_episodes), c.episode)
-            starting = free & (episode < n_episodes)
-            new = _take(padded, episode)
-            fresh_env = _take(reset_states, episode)
-            zero_f = jnp.zeros((n_slots,), f32)
-            return c._replace(
-                episode=episode,
-                running=jnp.where(free, starting, c.running),
-                env=_where(starting, fresh_env, c.env),
-                net=_where(starting, v_init(new.params), c.net),
-                params=_where(starting, new.params, c.params),
-                mean=_where(starting, new.mean, c.mean),
-                std=_where(starting, new.std, c.std),
-                clip=_where(starting, new.clip, c.clip),
-                record=_where(starting, new.record, c.record),
-                ret=jnp.where(free, zero_f, c.ret),
-                length=jnp.where(free, 0, c.length),
-                div=jnp.where(free, False, c.div),
-                osum=_where(free, zeros_obs, c.osum),
-                osq=_where(free, zeros_obs, c.osq),
-                ocount=jnp.where(free, zero_f, c.ocount),
-                head=jnp.minimum(c.head + jnp.sum(free, dtype=jnp.int32), queued),
-            )
-
-        def refill(c: _Slots) -> _Slots:
-            holding = c.episode < n_episodes
-            finished = holding & ~active_of(c)
-            c = c._replace(out=write_out(c, finished))
-            free = ~holding | finished
-            waiting = c.head < queued
-            return jax.lax.cond(
-                jnp.any(free) & waiting,
-                lambda c: start(c, free),
-                lambda c: c._replace(
-                    episode=jnp.where(free, n_episodes, c.episode),
-                    running=c.running & ~free,
-                ),
-                c,
-            )
-
-        def chunk(c: _Slots) -> _Slots:
-            c, _ = jax.lax.scan(one_step, c, None, length=n_chunk)
-            return refill(c._replace(chunks=c.chunks + 1))
-
-        def busy(c: _Slots) -> jax.Array:
-            return (c.head < queued) | jnp.any(c.episode < n_episodes)
-
-        c = jax.lax.while_loop(busy, chunk, refill(carry))
-        outputs = jax.tree_util.tree_map(lambda a: a[:n_episodes], c.out)
-        stats = QueueStats(
-            chunks=c.chunks,
-            executed_slot_steps=c.chunks * (n_chunk * n_slots),
-            active_slot_steps=c.active_steps,
+    def one_step(self, c: _Slots, _: Any) -> tuple[_Slots, None]:
+        active = self.active(c)
+        p = self.program
+        normalizer = (c.mean, c.std, c.clip)
+        r = episode_step(p.v_net, p.v_step, c.params, c.net, c.env, normalizer, c.record, active)
+        c = c._replace(
+            env=where_active(active, r.env, c.env),
+            net=where_active(active, r.net, c.net),
+            running=c.running & ~(active & r.ended),
+            ret=c.ret + jnp.where(active & ~r.diverged, r.reward, 0.0),
+            length=c.length + active.astype(jnp.int32),
+            div=c.div | (active & r.diverged),
+            osum=c.osum + r.obs,
+            osq=c.osq + r.obs * r.obs,
+            ocount=c.ocount + r.recorded.astype(jnp.float32),
+            active_steps=c.active_steps + jnp.sum(active, dtype=jnp.int32),
         )
-        return outputs, stats
+        return c, None
 
-    return rollout
+    def write_out(self, c: _Slots, finished: jax.Array) -> EpisodeOutputs:
+        """The outputs with the finished slots' episodes written to their rows."""
+        row = jnp.where(finished, c.episode, self.n_episodes)
+        o = c.out
+        return EpisodeOutputs(
+            returns=o.returns.at[row].set(c.ret),
+            lengths=o.lengths.at[row].set(c.length),
+            diverged=o.diverged.at[row].set(c.div),
+            obs_sum=o.obs_sum.at[row].set(c.osum),
+            obs_sumsq=o.obs_sumsq.at[row].set(c.osq),
+            obs_count=o.obs_count.at[row].set(c.ocount),
+        )
+
+    def start(self, c: _Slots, free: jax.Array) -> _Slots:
+        """The free slots take the next episodes of the queue, in slot order."""
+        n_episodes = self.n_episodes
+        rank = jnp.cumsum(free.astype(jnp.int32)) - 1
+        wanted = c.head + rank
+        episode = jnp.where(free, jnp.where(wanted < self.queued, wanted, n_episodes), c.episode)
+        starting = free & (episode < n_episodes)
+        new = _take(self.padded, episode)
+        fresh_env = _take(self.reset_states, episode)
+        zero_f = jnp.zeros((self.program.n_slots,), jnp.float32)
+        return c._replace(
+            episode=episode,
+            running=jnp.where(free, starting, c.running),
+            env=where_active(starting, fresh_env, c.env),
+            net=where_active(starting, self.program.v_init(new.params), c.net),
+            params=where_active(starting, new.params, c.params),
+            mean=where_active(starting, new.mean, c.mean),
+            std=where_active(starting, new.std, c.std),
+            clip=where_active(starting, new.clip, c.clip),
+            record=where_active(starting, new.record, c.record),
+            ret=jnp.where(free, zero_f, c.ret),
+            length=jnp.where(free, 0, c.length),
+            div=jnp.where(free, False, c.div),
+            osum=where_active(free, self.zeros_obs, c.osum),
+            osq=where_active(free, self.zeros_obs, c.osq),
+            ocount=jnp.where(free, zero_f, c.ocount),
+            head=jnp.minimum(c.head + jnp.sum(free, dtype=jnp.int32), self.queued),
+        )
+
+    def refill(self, c: _Slots) -> _Slots:
+        """Write out the slots whose episode ended and start the next ones."""
+        holding = c.episode < self.n_episodes
+        finished = holding & ~self.active(c)
+        c = c._replace(out=self.write_out(c, finished))
+        free = ~holding | finished
+        waiting = c.head < self.queued
+        return jax.lax.cond(
+            jnp.any(free) & waiting,
+            lambda c: self.start(c, free),
+            lambda c: c._replace(
+                episode=jnp.where(free, self.n_episodes, c.episode),
+                running=c.running & ~free,
+            ),
+            c,
+        )
+
+    def chunk(self, c: _Slots) -> _Slots:
+        c, _ = jax.lax.scan(self.one_step, c, None, length=self.program.n_chunk)
+        return self.refill(c._replace(chunks=c.chunks + 1))
+
+    def busy(self, c: _Slots) -> jax.Array:
+        return (c.head < self.queued) | jnp.any(c.episode < self.n_episodes)

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbeann_jax import envs
 from mbeann_jax.bridge.phenotype import Population, forward, network_inputs, outputs_to_actions
 
 
@@ -33,8 +34,6 @@ def make_env(task: str, **options: Any) -> Any:
     Returns:
         The brax-style environment.
     """
-    from mbeann_jax import envs
-
     return envs.make(task, **options)
 
 
@@ -86,6 +85,94 @@ class RolloutCarry(NamedTuple):
     ocount: jax.Array
 
 
+class StepResult(NamedTuple):
+    """One step of a batch of episodes (:func:`episode_step`).
+
+    Attributes:
+        net: the networks' new node values.
+        env: the stepped env states (of every episode, ended ones included).
+        reward: (B,) float32 rewards.
+        diverged: (B,) bool: the step diverged (a flag, a non-finite reward or observation).
+        recorded: (B,) bool: the observation acted on enters the statistics.
+        obs: (B, D) that observation where recorded, else 0.
+        ended: (B,) bool: the episode ended (termination or divergence).
+    """
+
+    net: Any
+    env: Any
+    reward: jax.Array
+    diverged: jax.Array
+    recorded: jax.Array
+    obs: jax.Array
+    ended: jax.Array
+
+
+def episode_step(
+    v_net: Any,
+    v_step: Any,
+    params: Any,
+    net: Any,
+    env_state: Any,
+    normalizer: tuple[jax.Array, jax.Array, jax.Array],
+    record: jax.Array,
+    active: jax.Array,
+) -> StepResult:
+    """The step of the episode semantics (``evaluation.types.Evaluator``), for B episodes.
+
+    Args:
+        v_net: ``(params, net, x) -> (net, y)`` of the B networks.
+        v_step: the batched ``env.step``.
+        params: the networks' parameters.
+        net: their node values.
+        env_state: the B env states.
+        normalizer: ``(mean (B, D), std (B, D), clip (B,))`` of the network inputs.
+        record: (B,) bool, the recorded episodes.
+        active: (B,) bool, the episodes still running.
+
+    Returns:
+        The :class:`StepResult`.
+    """
+    mean, std, clip = normalizer
+    obs = env_state.obs
+    x = network_inputs(obs, mean, std, clip[:, None])  # inf bounds change nothing
+    net, y = v_net(params, net, x.astype(jnp.float32))
+    nxt = v_step(env_state, outputs_to_actions(y))
+    reward = nxt.reward.astype(jnp.float32)
+    finite = jnp.isfinite(reward) & jnp.all(jnp.isfinite(nxt.obs), axis=-1)
+    div = (nxt.info["diverged"] > 0) | ~finite
+    rec = active & record & jnp.all(jnp.isfinite(obs), axis=-1)
+    return StepResult(
+        net=net,
+        env=nxt,
+        reward=reward,
+        diverged=div,
+        recorded=rec,
+        obs=jnp.where(rec[:, None], obs, 0.0),
+        ended=(nxt.done > 0) | div,
+    )
+
+
+def where_active(mask: jax.Array, new: Any, old: Any) -> Any:
+    """``where(mask, new, old)`` on every leaf, ``mask`` (B,) broadcast over trailing axes."""
+
+    def pick(n, o):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o)
+
+    return jax.tree_util.tree_map(pick, new, old)
+
+
+def network_step(n_inputs: int, n_outputs: int) -> Any:
+    """``net_step((weights, bias, hidden_mask), state, x) -> (state, y)`` of ONE MBEANN network
+    (the bridge's :func:`~mbeann_jax.bridge.phenotype.forward`)."""
+
+    def net_step(params, state, x):
+        w, b, m = params
+        net = Population(w, b, m, n_inputs=n_inputs, n_outputs=n_outputs, capacity=w.shape[-1])
+        return forward(net, state, x)
+
+    return net_step
+
+
 def build_rollout(
     env: Any,
     n_inputs: int,
@@ -112,12 +199,7 @@ def build_rollout(
         device arrays; ``clip`` is the ``(B,)`` per-episode input clip (inf: none; the
         ``obs_clip`` argument is only the documented default of :class:`MJXEvaluator`).
     """
-
-    def net_step(w, b, m, s, x):
-        net = Population(w, b, m, n_inputs=n_inputs, n_outputs=n_outputs, capacity=w.shape[-1])
-        return forward(net, s, x)
-
-    v_net = jax.vmap(net_step)
+    v_net = jax.vmap(network_step(n_inputs, n_outputs))
     v_step = jax.vmap(env.step)
 
     def rollout(weights, bias, hidden_mask, mean, std, clip, env_state, record, max_steps):
@@ -136,41 +218,22 @@ def build_rollout(
             osq=jnp.zeros((batch, obs_dim), f32),
             ocount=jnp.zeros((batch,), f32),
         )
+        params, normalizer = (weights, bias, hidden_mask), (mean, std, clip)
 
         def one_step(c: RolloutCarry, _):
-            obs = c.env.obs
             active = c.alive & (c.t < max_steps)
-            x = network_inputs(obs, mean, std, clip[:, None])  # inf bounds change nothing
-            net, y = v_net(weights, bias, hidden_mask, c.net, x.astype(f32))
-            nxt = v_step(c.env, outputs_to_actions(y))
-            reward = nxt.reward.astype(f32)
-            div = (
-                (nxt.info["diverged"] > 0)
-                | ~jnp.isfinite(reward)
-                | ~jnp.all(jnp.isfinite(nxt.obs), axis=-1)
-            )
-            rec = active & record & jnp.all(jnp.isfinite(obs), axis=-1)
-            obs_r = jnp.where(rec[:, None], obs, 0.0)
-            ended = (nxt.done > 0) | div
-            if freeze_ended:
-                nxt = jax.tree_util.tree_map(
-                    lambda new, old: jnp.where(
-                        active.reshape(active.shape + (1,) * (new.ndim - 1)), new, old
-                    ),
-                    nxt,
-                    c.env,
-                )
+            r = episode_step(v_net, v_step, params, c.net, c.env, normalizer, record, active)
             out = RolloutCarry(
                 t=c.t + 1,
-                env=nxt,
-                net=net,
-                alive=active & ~ended,
-                ret=c.ret + jnp.where(active & ~div, reward, 0.0),
+                env=where_active(active, r.env, c.env) if freeze_ended else r.env,
+                net=r.net,
+                alive=active & ~r.ended,
+                ret=c.ret + jnp.where(active & ~r.diverged, r.reward, 0.0),
                 length=c.length + active.astype(jnp.int32),
-                div=c.div | (active & div),
-                osum=c.osum + obs_r,
-                osq=c.osq + obs_r * obs_r,
-                ocount=c.ocount + rec.astype(f32),
+                div=c.div | (active & r.diverged),
+                osum=c.osum + r.obs,
+                osq=c.osq + r.obs * r.obs,
+                ocount=c.ocount + r.recorded.astype(f32),
             )
             return out, None
 

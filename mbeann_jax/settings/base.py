@@ -1,23 +1,16 @@
 """How settings are declared: frozen groups of one concern each, bundled into a run's settings.
 
-A *group* is a frozen dataclass of the settings of one concern (the algorithm's population and
-mutation rules, the task and its evaluation, the run's files), validated once in
-``__post_init__`` with an error naming the setting. Each field declared with :func:`setting`
-carries its help text, and optionally its choices; the command line builds its flags from that
-(``mbeann_jax.cli``), so a new setting is declared in one place.
-
-A *bundle* (:class:`Bundle`: ``Config`` of an MBEANN run, ``OpenAIESConfig`` of the baseline)
-holds one group of each concern. It reads like one flat namespace of settings: ``cfg.population``
-is ``cfg.search.population`` and ``cfg.p_node`` is ``cfg.search.mutation.p_node``; it is built
-and changed by setting name (``Config(task=..., population=...)``, ``cfg.replace(p_node=0.1)``)
-and written to ``config.json`` as one flat, human-readable object of all its settings. A
-setting name belongs to exactly one group.
+A group is a frozen dataclass whose fields, declared with :func:`setting`, carry their help
+text and choices (the command line's flags come from them) and are validated once in its
+``__post_init__``. A :class:`Bundle` holds one group per concern and reads, is built, changed
+and written to ``config.json`` as one flat namespace of setting names.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from collections.abc import Iterator
 from typing import Any, ClassVar
 
@@ -345,8 +338,6 @@ def _resolve(annotation: Any, owner: type) -> type:
     """The class a (possibly string) field annotation names, looked up in the owner's module."""
     if isinstance(annotation, type):
         return annotation
-    import sys
-
     module = sys.modules[owner.__module__]
     return getattr(module, str(annotation))
 

@@ -1,35 +1,11 @@
-"""The run configuration: every setting of an evolutionary run, validated and JSON-serialisable.
+"""The settings of an MBEANN-family run: :class:`Config`, validated and JSON-serialisable.
 
-A :class:`Config` fixes the task, the algorithm and all their settings; ``presets.paper`` builds
-the paper's configuration for a task and algorithm, and any field can be overridden. The four
-algorithms differ only in configuration:
-
-=================  ==========  =============  =====================================
-algorithm          split       normalize      topology probabilities
-=================  ==========  =============  =====================================
-``mbeann``         no          off            ``p_node = 0.03``, ``p_link = 0.3``
-``in-mbeann``      no          on             same
-``split-mbeann``   yes (1:1)   on             same
-``split-mbeann-2`` yes (1:1)   on             doubled: ``0.06``, ``0.6``
-=================  ==========  =============  =====================================
-
-The algorithm name decides whether the population is split (``split_ratio`` is the share of
-the non-elite children in the topology group); normalization and the probabilities are plain
-fields that the presets fill in and the user may override.
-
-A config holds one settings group per concern (``mbeann_jax.settings.base``):
-
-* ``search`` (:class:`MBEANNSettings`): the algorithm, population, generations, selection,
-  split, normalization, and the mutation rules (``search.mutation``, a
-  :class:`~mbeann_jax.genomes.mutation.MutationConfig`);
-* ``evaluation`` (:class:`~mbeann_jax.settings.task.TaskSettings`): the task, the physics, the
-  backend and the hardware (its ``spec``, an :class:`~mbeann_jax.evaluation.spec.EvalSpec`);
-* ``output`` (:class:`~mbeann_jax.settings.task.OutputSettings`): checkpoint cadence, champions.
-
-It reads and is built by setting name (``cfg.population``, ``Config(task=..., ...)``,
-``cfg.replace(p_node=0.1)``). A config round-trips through JSON (``to_json`` / ``from_json``)
-as one flat object of every setting; ``config.json`` of a run directory holds it, and resuming
-compares it with the checkpoint's copy.
+A config holds one settings group per concern: ``search`` (:class:`MBEANNSettings`, with the
+mutation rules in ``search.mutation``), ``evaluation`` (``settings.task.TaskSettings``: the
+task, the physics, the backend and the hardware) and ``output`` (checkpoints, champions). The
+four algorithms (``mbeann``, ``in-mbeann``, ``split-mbeann``, ``split-mbeann-2``) differ only
+in settings: the algorithm name decides the split, the presets fill in normalization and the
+topology probabilities (``docs/algorithm.md``).
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ from mbeann_jax.settings.base import (
     check_probability,
     setting,
 )
+from mbeann_jax.settings.presets import GENERIC_SETTINGS, TASK_SETTINGS
 from mbeann_jax.settings.task import OutputSettings, TaskSettings
 
 ALGORITHM = "openai-es"
@@ -174,8 +175,6 @@ def preset(task: str, **overrides: Any) -> OpenAIESConfig:
       >>> preset("HalfCheetah-v5").pairs
       100
     """
-    from mbeann_jax.settings.presets import GENERIC_SETTINGS, TASK_SETTINGS
-
     base = TASK_SETTINGS.get(task, GENERIC_SETTINGS)
     overrides = {k: v for k, v in overrides.items() if v is not None}
     population = overrides.pop("population", base["population"])

@@ -1,17 +1,8 @@
-"""The paper's settings per task and algorithm, as :class:`~mbeann_jax.settings.config.Config`
-objects.
+"""The paper's settings per task and algorithm (SPLIT-MBEANN, Sec. IV-B), as ``Config`` objects.
 
-Paper (SPLIT-MBEANN, Sec. IV-B; the README's "Citing"):
-
-* HalfCheetah-v5: population 200, 200 generations, step size 0.01;
-* Hopper-v5 and Walker2d-v5: population 500, 500 generations, step size 0.005;
-* all: ``p_param = 1.0``, ``p_node = 0.03``, ``p_link = 0.3`` (doubled for SPLIT-MBEANN-2),
-  tournament size population / 10, no elitism, episodes of 1000 steps, 1:1 split,
-  OpenAI-ES normalization (``calc_obstat_prob = 0.01``) for every algorithm but MBEANN.
-
-``PointReach-v0`` (the toy task of ``envs.toy``) gets small fast settings for tests and demos.
-Any other task (a registered name or an entry point of your own, ``mbeann_jax.problems``) gets
-:data:`GENERIC_SETTINGS` from :func:`for_task`, with the algorithm's own settings as above.
+:data:`TASK_SETTINGS` holds each task's population, generations and step size;
+:func:`algorithm_settings` what an algorithm fixes. The toy task gets small fast settings; any
+other task gets :data:`GENERIC_SETTINGS` from :func:`for_task`.
 
 Example:
     >>> cfg = paper("Hopper-v5", "split-mbeann", generations=10)
