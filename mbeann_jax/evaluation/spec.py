@@ -88,7 +88,7 @@ class EvalSpec:
     )
     episode_steps: int = setting(1000, "episode length limit (truncation)")
     obs_clip: float | None = setting(
-        5.0, "clip of the normalized inputs (an evaluator's default where a call gives none)"
+        5.0, "clip of the normalized inputs (the evaluator's default where a batch gives none)"
     )
     env_options: dict[str, Any] = setting(
         {},
