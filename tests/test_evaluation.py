@@ -240,3 +240,20 @@ def test_per_episode_input_clip_equals_each_evaluators_default(evaluator, grown_
         evaluator.evaluate(EvalBatch(pop, mean, std, seeds, rec, clips[:-1]), 5)
     with pytest.raises(ValueError, match="must be > 0"):
         evaluator.evaluate(EvalBatch(pop, mean, std, seeds, rec, -clips), 5)
+
+
+def test_batch_defaults_and_joint_batches(grown_toy_genomes):
+    pop = phenotype.transform(grown_toy_genomes)
+    b = len(grown_toy_genomes)
+    raw = EvalBatch.of(pop, np.arange(b))  # no normalizer: the raw observations, unclipped
+    assert (
+        np.all(raw.norm_mean == 0) and np.all(raw.norm_std == 1) and raw.norm_mean.shape == (b, 6)
+    )
+    assert np.all(np.isinf(raw.input_clip)) and not raw.record_mask.any()
+    normalized = EvalBatch.of(pop, np.arange(b), (np.full(6, 0.5), np.full(6, 2.0)))
+    assert normalized.input_clip is None  # the evaluator's obs_clip
+    np.testing.assert_array_equal(normalized.norm_std[-1], np.full(6, 2.0))
+    joint, slices = EvalBatch.concatenate([raw, raw])
+    assert len(joint) == 2 * b and slices == [slice(0, b), slice(b, 2 * b)]
+    with pytest.raises(ValueError, match="give their own input_clip"):
+        EvalBatch.concatenate([raw, normalized])
