@@ -9,7 +9,7 @@ import pytest
 from mbeann_jax import cli, presets
 from mbeann_jax.evaluation.spec import EvalSpec
 from mbeann_jax.genomes.mutation import MutationConfig
-from mbeann_jax.settings.base import FREE_ON_RESUME, setting_fields
+from mbeann_jax.settings.base import setting_fields
 from mbeann_jax.settings.config import Config, MBEANNSettings
 from mbeann_jax.settings.es_config import ESSettings, OpenAIESConfig, from_mbeann_config
 from mbeann_jax.settings.task import OutputSettings, TaskSettings
@@ -76,7 +76,10 @@ def test_normalized_record_frees_only_the_settings_results_do_not_depend_on() ->
     assert Config.normalized_json(saved, wanted) == wanted
     other = cfg.replace(p_param=0.5).to_json()
     assert Config.normalized_json(saved, other) != other
-    assert set(FREE_ON_RESUME) <= set(Config.setting_names())
+    free = ["threads", "devices", "slots", "chunk_steps", "checkpoint_every", "keep_checkpoints"]
+    assert (
+        sorted(Config.free_on_resume()) == sorted(OpenAIESConfig.free_on_resume()) == sorted(free)
+    )
     assert Config.normalized_json("garbage", wanted) == "garbage"
 
 

@@ -41,6 +41,7 @@ def setting(
     *,
     choices: tuple | None = None,
     absent: Any = MISSING,
+    free_on_resume: bool = False,
 ):
     """A dataclass field that is a run setting: its default, help text and choices.
 
@@ -55,11 +56,15 @@ def setting(
         absent: the value of a stored record (``config.json``, a checkpoint) that lacks the
             setting, when that differs from ``default``: what the releases before the setting
             existed did.
+        free_on_resume: results never depend on the setting (hardware, chunking, checkpoint
+            cadence), so a resumed run may change it.
 
     Returns:
         The field.
     """
     metadata = {"help": help, "choices": choices, "absent": absent}
+    if free_on_resume:
+        metadata["free_on_resume"] = True
     if isinstance(default, dict):
         return dataclasses.field(default_factory=lambda: dict(default), metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -102,8 +107,12 @@ class EvalSpec:
         "native MuJoCo on a CPU for the Gymnasium tasks)",
         choices=BACKEND_NAMES,
     )
-    threads: int | None = setting(None, "native backend: simulation threads (default all cores)")
-    devices: int | None = setting(None, "MJX backend: shard evaluation over this many devices")
+    threads: int | None = setting(
+        None, "native backend: simulation threads (default all cores)", free_on_resume=True
+    )
+    devices: int | None = setting(
+        None, "MJX backend: shard evaluation over this many devices", free_on_resume=True
+    )
     physics: str = setting(
         "auto",
         "MJX backend: physics 'jax' (MJX's JAX code), 'warp' (MuJoCo Warp) or 'auto': Warp on "
@@ -118,9 +127,12 @@ class EvalSpec:
         "episodes that ended are not stepped on. Default: per batch, on a CPU an eighth of it, at "
         "least 64; on an accelerator the whole batch (lockstep), within half its memory; "
         "lockstep for tasks whose episodes never end early. S >= the batch steps it in lockstep",
+        free_on_resume=True,
     )
     chunk_steps: int = setting(
-        50, "steps per scan chunk of the evaluator's early-exit loop (and between queue refills)"
+        50,
+        "steps per scan chunk of the evaluator's early-exit loop (and between queue refills)",
+        free_on_resume=True,
     )
 
     def __post_init__(self) -> None:

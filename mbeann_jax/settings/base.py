@@ -294,12 +294,22 @@ class Bundle:
         return cls(**{**absent, **data})
 
     @classmethod
+    def free_on_resume(cls) -> list[str]:
+        """The settings a resumed run may change (declared ``setting(..., free_on_resume=True)``:
+        evaluation hardware and chunking, checkpoint cadence; results never depend on them).
+
+        Returns:
+            Their names, in declaration order.
+        """
+        return [f.name for _, _, f in cls._layout() if f.metadata.get("free_on_resume")]
+
+    @classmethod
     def normalized_json(cls, saved: Any, current: dict[str, Any] | None = None) -> Any:
         """A stored settings record as this release writes it, for comparing with :meth:`to_json`.
 
         A ``config.json`` or checkpoint written before a setting existed lacks it; read back,
         the setting takes its default, which is what the release that wrote it did. The
-        settings that results never depend on (:data:`FREE_ON_RESUME`: hardware, chunking,
+        settings that results never depend on (:meth:`free_on_resume`: hardware, chunking,
         checkpoint cadence) take ``current``'s values, so a resumed run may change them. A
         record that does not parse is returned as it is (and so differs).
 
@@ -314,7 +324,7 @@ class Bundle:
             record = cls.from_json(saved).to_json()
         except (ValueError, TypeError):
             return saved
-        for name in FREE_ON_RESUME:
+        for name in cls.free_on_resume():
             if current is not None and name in current and name in record:
                 record[name] = current[name]
         return record
@@ -322,16 +332,6 @@ class Bundle:
 
 LEGACY_MJX_SOLVER_ITERATIONS = 4
 """The MJX physics' default Newton iterations of the releases before the ``physics`` setting."""
-
-FREE_ON_RESUME: tuple[str, ...] = (
-    "threads",
-    "devices",
-    "slots",
-    "chunk_steps",
-    "checkpoint_every",
-    "keep_checkpoints",
-)
-"""Settings a resumed run may change: evaluation hardware and chunking, checkpoint cadence."""
 
 
 def _resolve(annotation: Any, owner: type) -> type:

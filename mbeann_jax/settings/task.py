@@ -78,8 +78,10 @@ class TaskSettings:
 class OutputSettings:
     """What a run writes to its directory besides ``history.csv`` and the best-ever champion."""
 
-    checkpoint_every: int = setting(10, "checkpoint every N generations (0: only at the end)")
-    keep_checkpoints: int = setting(2, "checkpoints kept")
+    checkpoint_every: int = setting(
+        10, "checkpoint every N generations (0: only at the end)", free_on_resume=True
+    )
+    keep_checkpoints: int = setting(2, "checkpoints kept", free_on_resume=True)
     save_generation_champions: bool = setting(
         True, "write every generation's champion file (False: the final generation's only)"
     )
