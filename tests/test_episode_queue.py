@@ -21,11 +21,24 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
+from mbeann_jax import presets
 from mbeann_jax.bridge.phenotype import transform
 from mbeann_jax.envs.toy import PointReach
-from mbeann_jax.evaluation.queue import EpisodeInputs, build_queue_rollout, mbeann_network
-from mbeann_jax.evaluation.rollout import build_reset, build_rollout
+from mbeann_jax.evaluation.queue import (
+    EpisodeInputs,
+    build_queue_rollout,
+    default_slots,
+    mbeann_network,
+    round_slots,
+)
+from mbeann_jax.evaluation.registry import get_evaluator, make_evaluator
+from mbeann_jax.evaluation.rollout import build_reset, build_rollout, can_terminate, make_env
+from mbeann_jax.evaluation.spec import EvalSpec
+from mbeann_jax.evaluation.types import EvalBatch, evaluate_batch
 from mbeann_jax.genomes.genome import Genome
+from mbeann_jax.runs.evolution import resume, run
+from mbeann_jax.settings import es_config
+from mbeann_jax.settings.config import Config
 
 CHUNK = 10
 
@@ -166,8 +179,6 @@ def test_only_the_first_n_valid_episodes_are_queued():
 
 
 def test_default_slots_rule():
-    from mbeann_jax.evaluation.queue import default_slots, round_slots
-
     # A CPU: an eighth of the batch, at least 64, whole blocks of 16, never beyond the batch.
     assert default_slots(48) == 48
     assert default_slots(1000) == 128
@@ -206,10 +217,6 @@ def test_evaluator_queue_equals_lockstep_for_any_slot_count():
     exact (without the rounding, S = 1 or 7 would put slots in the scalar remainder loop,
     whose results differ by float32 ulps).
     """
-    from mbeann_jax import presets
-    from mbeann_jax.evaluation.registry import make_evaluator
-    from mbeann_jax.evaluation.types import EvalBatch, evaluate_batch
-
     cfg = presets.paper("PointReach-v0", "split-mbeann", chunk_steps=10, env_options=MIXED_OPTIONS)
     rng = np.random.default_rng(0)
     e, max_steps = 96, 120
@@ -247,8 +254,6 @@ def test_evaluator_queue_equals_lockstep_for_any_slot_count():
 
 
 def _run_config(**changes):
-    from mbeann_jax import presets
-
     return presets.paper(
         "PointReach-v0",
         "split-mbeann",
@@ -264,9 +269,6 @@ def _run_config(**changes):
 
 def test_run_with_few_slots_equals_the_default_run_and_resumes(tmp_path):
     """3 trials x 6 = 18 episodes: 16 slots run a queue, the default (32) a lockstep batch."""
-    from mbeann_jax.evaluation.registry import get_evaluator
-    from mbeann_jax.runs.evolution import resume, run
-
     queued, default = _run_config(slots=16), _run_config()
     assert get_evaluator(queued.eval_spec()).slots_for(18) == 16
     assert get_evaluator(default.eval_spec()).slots_for(18) is None
@@ -281,10 +283,6 @@ def test_run_with_few_slots_equals_the_default_run_and_resumes(tmp_path):
 
 
 def test_slots_setting_validation_keys_and_old_files():
-    from mbeann_jax.evaluation.spec import EvalSpec
-    from mbeann_jax.settings import es_config
-    from mbeann_jax.settings.config import Config
-
     for bad in (0, -3, 2.5, True, "8"):
         with pytest.raises(ValueError, match="slots must be an integer >= 1"):
             EvalSpec("PointReach-v0", slots=bad)
@@ -307,9 +305,6 @@ def test_slots_setting_validation_keys_and_old_files():
     assert native.evaluator_key() == native.replace(slots=None).evaluator_key()
     # The default on a CPU: a queue once the batch exceeds 64 episodes (an eighth of it, at
     # least 64), for tasks that can terminate early; lockstep for those that never do.
-    from mbeann_jax.evaluation.registry import make_evaluator
-    from mbeann_jax.evaluation.rollout import can_terminate, make_env
-
     toy = make_evaluator(_run_config().eval_spec())
     assert toy.slots_for(48) is None and toy.slots_for(96) == 64 and toy.slots_for(1000) == 128
     assert can_terminate(make_env("PointReach-v0")) and can_terminate(make_env("Hopper-v5"))

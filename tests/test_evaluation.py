@@ -13,6 +13,7 @@ from mbeann_jax.bridge.phenotype import HostNetwork, forward
 from mbeann_jax.evaluation.registry import get_evaluator, make_evaluator
 from mbeann_jax.evaluation.rollout import make_env
 from mbeann_jax.evaluation.types import EvalBatch
+from mbeann_jax.genomes.genome import Genome
 
 MAX_STEPS = 40
 
@@ -159,8 +160,6 @@ def test_statistics_and_returns_equal_numpy_reference(config, evaluator, grown_t
 
 def _runaway_genomes(n):
     """Genomes whose outputs saturate (biases +-1): the point runs off at full speed."""
-    from mbeann_jax.genomes.genome import Genome
-
     rng = np.random.default_rng(0)
     out = []
     for _ in range(n):
@@ -207,8 +206,6 @@ def test_bad_backend_and_shapes(config, evaluator, grown_toy_genomes):
 
 
 def _wrong_size_genomes():
-    from mbeann_jax.genomes.genome import Genome
-
     return [Genome.initial(3, 2, np.random.default_rng(0))]
 
 

@@ -10,17 +10,22 @@ from __future__ import annotations
 import json
 
 import gymnasium
+import mujoco
 import numpy as np
 import pytest
 from benchmark_module import load_benchmark
 
+from mbeann_jax.analysis.replay import gymnasium_returns
 from mbeann_jax.bridge.phenotype import HostNetwork, transform
 from mbeann_jax.envs.native import NativeBatchEnv, reset_states
 from mbeann_jax.envs.tasks import TASK_NAMES, TaskRules, task_spec
 from mbeann_jax.evaluation.native import NativeEvaluator, replay_native, supports
-from mbeann_jax.evaluation.types import EvalBatch
+from mbeann_jax.evaluation.registry import make_evaluator
+from mbeann_jax.evaluation.types import EvalBatch, EvalResult
 from mbeann_jax.genomes.genome import Genome
 from mbeann_jax.genomes.mutation import MutationConfig, mutate
+from mbeann_jax.runs.evolution import run
+from mbeann_jax.settings.config import Config
 
 TOL = 1e-9
 
@@ -212,10 +217,6 @@ def test_divergence_is_flagged_and_isolated() -> None:
 
 
 def test_make_evaluator_mujoco_backend() -> None:
-    from mbeann_jax.evaluation.registry import make_evaluator
-    from mbeann_jax.evaluation.types import EvalResult
-    from mbeann_jax.settings.config import Config
-
     config = Config(
         task="Hopper-v5",
         algorithm="mbeann",
@@ -266,8 +267,6 @@ def test_bad_inputs_raise() -> None:
 @pytest.mark.parametrize("task", ["HalfCheetah-v5", "Walker2d-v5"])
 def test_replay_native_matches_gymnasium_replay(task: str) -> None:
     """The exact re-check equals the engine's one-episode-at-a-time Gymnasium replay."""
-    from mbeann_jax.analysis.replay import gymnasium_returns
-
     genome = grow(task, 4, seed=8)[3]
     stat = {"mean": np.full(17, 0.1), "std": np.full(17, 1.5)}
     res = replay_native(genome, stat, task, episodes=2, seed=21, threads=2)
@@ -297,16 +296,11 @@ def test_benchmark_smoke(tmp_path) -> None:
     assert methods == {"native[1t]", "reference[1p]", "reference[2p]"}
     assert all(row["env_steps"] > 0 and row["steps_per_s"] > 0 for row in result["rows"])
     assert all(row["steps_per_cpu_s"] > 0 for row in result["rows"])
-    import mujoco
-
     assert json.loads(out.read_text())["machine"]["mujoco"] == mujoco.__version__
 
 
 def test_evolution_history_independent_of_threads() -> None:
     """A whole (small) SPLIT-MBEANN run on the mujoco backend: 1 thread == all cores."""
-    from mbeann_jax.runs.evolution import run
-    from mbeann_jax.settings.config import Config
-
     config = Config(
         task="Hopper-v5",
         algorithm="split-mbeann",

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import importlib.util
+import json
+import logging
+
+import jax
+import jax.numpy as jnp
 import pytest
 from benchmark_module import load_benchmark
 
-from mbeann_jax import presets
+from mbeann_jax import envs, presets, resume, run
 from mbeann_jax.cli import build_parser
+from mbeann_jax.evaluation import spec as evaluation_spec
 from mbeann_jax.evaluation.mjx import MJXEvaluator
 
 
@@ -30,20 +37,13 @@ class _FakeGPU:
 
 
 def test_auto_physics_is_warp_on_an_nvidia_gpu_with_warp_lang(monkeypatch, caplog) -> None:
-    import importlib.util
-    import logging
-
-    import jax
-
-    from mbeann_jax.evaluation import spec
-
-    assert spec.resolve_physics("auto", "Hopper-v5") == "jax"  # the CPU
-    assert spec.resolve_physics("warp", "Hopper-v5") == "warp"
+    assert evaluation_spec.resolve_physics("auto", "Hopper-v5") == "jax"  # the CPU
+    assert evaluation_spec.resolve_physics("warp", "Hopper-v5") == "warp"
     monkeypatch.setattr(jax, "devices", lambda *a: [_FakeGPU()])
-    monkeypatch.setattr(spec, "_PHYSICS_SAID", set())
+    monkeypatch.setattr(evaluation_spec, "_PHYSICS_SAID", set())
     caplog.set_level(logging.INFO, logger="mbeann_jax.evaluation")
-    assert spec.resolve_physics("auto", "Hopper-v5") == "warp"
-    assert spec.resolve_physics("auto", "PointReach-v0") == "jax"  # no MuJoCo model
+    assert evaluation_spec.resolve_physics("auto", "Hopper-v5") == "warp"
+    assert evaluation_spec.resolve_physics("auto", "PointReach-v0") == "jax"  # no MuJoCo model
     cfg = presets.paper("Hopper-v5", "mbeann", population=8, backend="mjx")
     assert cfg.resolved().physics == "warp" and cfg.physics == "auto"
     assert cfg.replace(physics="jax").resolved().physics == "jax"
@@ -51,22 +51,18 @@ def test_auto_physics_is_warp_on_an_nvidia_gpu_with_warp_lang(monkeypatch, caplo
     monkeypatch.setattr(
         importlib.util, "find_spec", lambda n, *a: None if n == "warp" else real_find_spec(n, *a)
     )
-    assert spec.resolve_physics("auto", "Walker2d-v5") == "jax"
+    assert evaluation_spec.resolve_physics("auto", "Walker2d-v5") == "jax"
     said = [r.getMessage() for r in caplog.records]
     assert said == [
         "physics auto: MuJoCo Warp on NVIDIA H100 80GB HBM3",
         "physics auto: MJX's JAX physics on NVIDIA H100 80GB HBM3: warp-lang is not installed "
         "(pip install 'mbeann-jax[gpu]' runs MuJoCo Warp, several times faster)",
     ]
-    assert spec.resolve_physics("auto", "Walker2d-v5") == "jax"
+    assert evaluation_spec.resolve_physics("auto", "Walker2d-v5") == "jax"
     assert len(caplog.records) == 2  # said once per process
 
 
 def test_a_run_records_the_physics_it_resolved_to(tmp_path) -> None:
-    import json
-
-    from mbeann_jax import resume, run
-
     cfg = presets.paper(
         "Hopper-v5", "mbeann", population=4, generations=2, episode_steps=5, backend="mujoco"
     )
@@ -81,8 +77,6 @@ def test_a_run_records_the_physics_it_resolved_to(tmp_path) -> None:
 
 def _dot_precisions(jaxpr) -> list:
     """The precision of every dot_general in a jaxpr and its sub-jaxprs."""
-    import jax
-
     found = []
     for eqn in jaxpr.eqns:
         if eqn.primitive.name == "dot_general":
@@ -102,11 +96,6 @@ def test_physics_traces_at_full_float32_precision() -> None:
     """On NVIDIA GPUs JAX's default float32 matmul is TF32; the physics asks for full float32
     while it is traced, and leaves the caller's own code alone (the network's sums are
     element-wise products in a fixed order, no matrix product)."""
-    import jax
-    import jax.numpy as jnp
-
-    from mbeann_jax import envs
-
     highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
     env = envs.make("Hopper-v5")
     state = jax.eval_shape(env.reset, jax.ShapeDtypeStruct((2,), jnp.uint32))

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import re
 
+import jax
 import pytest
 
 from mbeann_jax import cli, envs, presets, run
+from mbeann_jax.envs.native import NativeBatchEnv
+from mbeann_jax.envs.tasks import TaskRules
+from mbeann_jax.evaluation.native import NativeEvaluator
 from mbeann_jax.evaluation.spec import EvalSpec
 from mbeann_jax.runs import memory
 
@@ -55,10 +59,6 @@ def test_every_backend_refuses_it_when_the_settings_are_made(backend):
 
 
 def test_the_native_environment_and_the_task_rules_say_the_same():
-    from mbeann_jax.envs.native import NativeBatchEnv
-    from mbeann_jax.envs.tasks import TaskRules
-    from mbeann_jax.evaluation.native import NativeEvaluator
-
     for make in (
         lambda: TaskRules("Hopper-v5", dtt=2),
         lambda: NativeBatchEnv("Hopper-v5", 1, threads=1, dtt=2),
@@ -112,8 +112,6 @@ def test_the_estimate_fits_a_paper_sized_run_and_scales_with_the_batch():
 
 
 def test_on_an_accelerator_the_device_memory_is_checked_too(monkeypatch):
-    import jax
-
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")  # auto then picks MJX
     config = presets.paper("Hopper-v5", "split-mbeann", population=100_000)
     est = memory.estimate(config, 30)
