@@ -71,9 +71,9 @@ class OpenAIESConfig(Bundle):
     (``OpenAIESConfig(task="Hopper-v5", pairs=10, generations=5)``, ``cfg.sigma``).
 
     Attributes:
-      search: the strategy's settings (:class:`ESSettings`).
-      evaluation: the task and its evaluation (:class:`~mbeann_jax.settings.task.TaskSettings`).
-      output: the run directory's files (:class:`~mbeann_jax.settings.task.OutputSettings`).
+        search: the strategy's settings (:class:`ESSettings`).
+        evaluation: the task and its evaluation (:class:`~mbeann_jax.settings.task.TaskSettings`).
+        output: the run directory's files (:class:`~mbeann_jax.settings.task.OutputSettings`).
     """
 
     search: ESSettings
@@ -98,7 +98,7 @@ class OpenAIESConfig(Bundle):
         """All settings plus ``"algorithm": "openai-es"`` as a flat JSON-serialisable dict.
 
         Returns:
-          The dict.
+            The dict.
         """
         return {"algorithm": ALGORITHM, **super().to_json()}
 
@@ -107,10 +107,10 @@ class OpenAIESConfig(Bundle):
         """Rebuild from :meth:`to_json` output (``algorithm`` must be ``"openai-es"``).
 
         Args:
-          data: the dict; keys that are not settings (trials, seed, versions, ...) are ignored.
+            data: the dict; keys that are not settings (trials, seed, versions, ...) are ignored.
 
         Returns:
-          The config.
+            The config.
         """
         if not isinstance(data, dict):
             raise ValueError(f"OpenAI-ES config JSON must be an object, got {type(data).__name__}")
@@ -131,16 +131,16 @@ def from_mbeann_config(config: Any, **overrides: Any) -> OpenAIESConfig:
     counterpart and are dropped.
 
     Args:
-      config: an MBEANN config, e.g. ``presets.paper(task, "in-mbeann", **overrides)``.
-      **overrides: OpenAI-ES settings (None values are ignored).
+        config: an MBEANN config, e.g. ``presets.paper(task, "in-mbeann", **overrides)``.
+        **overrides: OpenAI-ES settings (None values are ignored).
 
     Returns:
-      The validated config.
+        The validated config.
 
     Example:
-      >>> from mbeann_jax import presets
-      >>> from_mbeann_config(presets.paper("Hopper-v5", "in-mbeann", generations=5)).pairs
-      250
+        >>> from mbeann_jax import presets
+        >>> from_mbeann_config(presets.paper("Hopper-v5", "in-mbeann", generations=5)).pairs
+        250
     """
     shared = [f.name for g, _, f in OpenAIESConfig._layout() if g in ("evaluation", "output")]
     settings: dict[str, Any] = {
@@ -164,16 +164,16 @@ def preset(task: str, **overrides: Any) -> OpenAIESConfig:
     Salimans et al.'s ES hyperparameters.
 
     Args:
-      task: any task (e.g. ``"HalfCheetah-v5"``, ``"PointReach-v0"``, ``"module:attr"``).
-      **overrides: any :class:`OpenAIESConfig` field (None values are ignored); giving
-        ``population`` sets ``pairs = population // 2``.
+        task: any task (e.g. ``"HalfCheetah-v5"``, ``"PointReach-v0"``, ``"module:attr"``).
+        **overrides: any :class:`OpenAIESConfig` field (None values are ignored); giving
+            ``population`` sets ``pairs = population // 2``.
 
     Returns:
-      The validated config.
+        The validated config.
 
     Example:
-      >>> preset("HalfCheetah-v5").pairs
-      100
+        >>> preset("HalfCheetah-v5").pairs
+        100
     """
     base = TASK_SETTINGS.get(task, GENERIC_SETTINGS)
     overrides = {k: v for k, v in overrides.items() if v is not None}
