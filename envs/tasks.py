@@ -1,20 +1,10 @@
 """The Gymnasium v5 task rules, written once and shared by every physics backend.
 
-This module holds what makes HalfCheetah-v5, Hopper-v5 and Walker2d-v5 *those* tasks, apart
-from the physics itself: the model file, the frame skip, the reset noise, the observation, the
-health test, the termination rule and every reward term. Both the MJX backend
-(`envs.mjx_env`) and the native MuJoCo backend (`envs.native`) call into it, so a rule is
-never written twice.
-
-Every rule is a function of arrays and an array namespace `xp` (`numpy` or `jax.numpy`), with
-any number of leading batch dimensions. The arithmetic follows Gymnasium 1.4.0's
-`gymnasium/envs/mujoco/{half_cheetah,hopper,walker2d}_v5.py` operation by operation, so a
-float64 backend reproduces Gymnasium's numbers to rounding (about 1e-12).
-
-Reset noise is data, not code: `TaskRules.qpos_noise` and `TaskRules.qvel_noise` name the
-distribution and scale, and each backend draws them with its own random generator, qpos noise
-first and qvel noise second, as Gymnasium does. `TaskRules.sample_reset` is the numpy version
-that reproduces Gymnasium's draws exactly from a `numpy.random.Generator`.
+What makes HalfCheetah-v5, Hopper-v5 and Walker2d-v5 those tasks apart from the physics: the
+model file, frame skip, reset noise, observation, health test, termination and reward terms.
+Every rule is a function of arrays and an array namespace `xp` (`numpy` or `jax.numpy`) that
+follows Gymnasium 1.4.0's arithmetic operation by operation, so the MJX (`envs.mjx_env`) and
+native (`envs.native`) backends reproduce Gymnasium's numbers to rounding.
 
 Example:
     >>> import numpy as np
@@ -26,13 +16,22 @@ Example:
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["TASK_NAMES", "TaskRules", "TaskSpec", "gymnasium_asset_dir", "task_spec"]
+__all__ = [
+    "GYMNASIUM_TASK_OPTIONS",
+    "PAPER_TASKS",
+    "TASK_NAMES",
+    "TaskRules",
+    "TaskSpec",
+    "gymnasium_asset_dir",
+    "task_spec",
+]
 
 
 @dataclass(frozen=True)
@@ -70,8 +69,6 @@ def gymnasium_asset_dir() -> str:
     Returns:
         The absolute path `.../site-packages/gymnasium/envs/mujoco/assets`.
     """
-    import importlib.util
-
     spec = importlib.util.find_spec("gymnasium")
     if spec is None or spec.origin is None:
         raise ValueError("gymnasium is not installed; it provides the task XML files")
@@ -86,6 +83,10 @@ _TABLE: dict[str, tuple[str, int, float, int, int, int, tuple[float, ...], bool]
 }
 
 TASK_NAMES: tuple[str, ...] = tuple(_TABLE)
+"""The Gymnasium v5 tasks (every backend runs them; the native one runs only them)."""
+
+PAPER_TASKS: tuple[str, ...] = TASK_NAMES
+"""The tasks of the SPLIT-MBEANN paper: the Gymnasium tasks."""
 
 
 def task_spec(name: str) -> TaskSpec:
@@ -150,6 +151,16 @@ _DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 _RANGE_OPTIONS = ("healthy_z_range", "healthy_angle_range", "healthy_state_range")
+
+
+GYMNASIUM_TASK_OPTIONS: tuple[str, ...] = (
+    "solver_iterations",
+    "ls_iterations",
+    "precision",
+    "max_episode_steps",
+)
+"""The options a run may give a Gymnasium task besides Gymnasium's own keyword arguments, on
+every backend (the native one ignores ``precision`` and ``max_episode_steps``)."""
 
 
 def task_options(name: str) -> dict[str, Any]:

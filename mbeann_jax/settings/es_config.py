@@ -20,6 +20,7 @@ from mbeann_jax.settings.base import (
     check_probability,
     setting,
 )
+from mbeann_jax.settings.presets import GENERIC_SETTINGS, TASK_SETTINGS
 from mbeann_jax.settings.task import OutputSettings, TaskSettings
 
 ALGORITHM = "openai-es"
@@ -70,15 +71,16 @@ class OpenAIESConfig(Bundle):
     (``OpenAIESConfig(task="Hopper-v5", pairs=10, generations=5)``, ``cfg.sigma``).
 
     Attributes:
-      search: the strategy's settings (:class:`ESSettings`).
-      evaluation: the task and its evaluation (:class:`~mbeann_jax.settings.task.TaskSettings`).
-      output: the run directory's files (:class:`~mbeann_jax.settings.task.OutputSettings`).
+        search: the strategy's settings (:class:`ESSettings`).
+        evaluation: the task and its evaluation (:class:`~mbeann_jax.settings.task.TaskSettings`).
+        output: the run directory's files (:class:`~mbeann_jax.settings.task.OutputSettings`).
     """
 
     search: ESSettings
     evaluation: TaskSettings
     output: OutputSettings
 
+    NESTED = {"evaluation": ("spec",)}
     REQUIRED = ("task", "pairs", "generations")
     KIND = "OpenAI-ES"
 
@@ -96,7 +98,7 @@ class OpenAIESConfig(Bundle):
         """All settings plus ``"algorithm": "openai-es"`` as a flat JSON-serialisable dict.
 
         Returns:
-          The dict.
+            The dict.
         """
         return {"algorithm": ALGORITHM, **super().to_json()}
 
@@ -105,10 +107,10 @@ class OpenAIESConfig(Bundle):
         """Rebuild from :meth:`to_json` output (``algorithm`` must be ``"openai-es"``).
 
         Args:
-          data: the dict; keys that are not settings (trials, seed, versions, ...) are ignored.
+            data: the dict; keys that are not settings (trials, seed, versions, ...) are ignored.
 
         Returns:
-          The config.
+            The config.
         """
         if not isinstance(data, dict):
             raise ValueError(f"OpenAI-ES config JSON must be an object, got {type(data).__name__}")
@@ -129,29 +131,26 @@ def from_mbeann_config(config: Any, **overrides: Any) -> OpenAIESConfig:
     counterpart and are dropped.
 
     Args:
-      config: an MBEANN config, e.g. ``presets.paper(task, "in-mbeann", **overrides)``.
-      **overrides: OpenAI-ES settings (None values are ignored).
+        config: an MBEANN config, e.g. ``presets.paper(task, "in-mbeann", **overrides)``.
+        **overrides: OpenAI-ES settings (None values are ignored).
 
     Returns:
-      The validated config.
+        The validated config.
 
     Example:
-      >>> from mbeann_jax import presets
-      >>> from_mbeann_config(presets.paper("Hopper-v5", "in-mbeann", generations=5)).pairs
-      250
+        >>> from mbeann_jax import presets
+        >>> from_mbeann_config(presets.paper("Hopper-v5", "in-mbeann", generations=5)).pairs
+        250
     """
+    shared = [f.name for g, _, f in OpenAIESConfig._layout() if g in ("evaluation", "output")]
     settings: dict[str, Any] = {
-        **config.evaluation.__dict__,
-        **config.output.__dict__,
+        **{name: getattr(config, name) for name in shared},
         "pairs": max(1, int(config.population) // 2),
         "generations": int(config.generations),
         "calc_obstat_prob": float(config.calc_obstat_prob),
     }
     settings["env_options"] = dict(config.env_options)
     overrides = {k: v for k, v in overrides.items() if v is not None}
-    unknown = sorted(set(overrides) - set(OpenAIESConfig.setting_names()))
-    if unknown:
-        raise ValueError(f"unknown OpenAI-ES setting(s): {', '.join(unknown)}")
     settings.update(overrides)
     return OpenAIESConfig(**settings)
 
@@ -165,19 +164,17 @@ def preset(task: str, **overrides: Any) -> OpenAIESConfig:
     Salimans et al.'s ES hyperparameters.
 
     Args:
-      task: any task (e.g. ``"HalfCheetah-v5"``, ``"PointReach-v0"``, ``"module:attr"``).
-      **overrides: any :class:`OpenAIESConfig` field (None values are ignored); giving
-        ``population`` sets ``pairs = population // 2``.
+        task: any task (e.g. ``"HalfCheetah-v5"``, ``"PointReach-v0"``, ``"module:attr"``).
+        **overrides: any :class:`OpenAIESConfig` field (None values are ignored); giving
+            ``population`` sets ``pairs = population // 2``.
 
     Returns:
-      The validated config.
+        The validated config.
 
     Example:
-      >>> preset("HalfCheetah-v5").pairs
-      100
+        >>> preset("HalfCheetah-v5").pairs
+        100
     """
-    from mbeann_jax.settings.presets import GENERIC_SETTINGS, TASK_SETTINGS
-
     base = TASK_SETTINGS.get(task, GENERIC_SETTINGS)
     overrides = {k: v for k, v in overrides.items() if v is not None}
     population = overrides.pop("population", base["population"])
@@ -189,8 +186,5 @@ def preset(task: str, **overrides: Any) -> OpenAIESConfig:
     for name in ("episode_steps", "chunk_steps"):
         if name in base:
             settings[name] = base[name]
-    unknown = sorted(set(overrides) - set(OpenAIESConfig.setting_names()))
-    if unknown:
-        raise ValueError(f"unknown OpenAI-ES setting(s): {', '.join(unknown)}")
     settings.update(overrides)
     return OpenAIESConfig(**settings)
