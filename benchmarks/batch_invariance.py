@@ -1,21 +1,13 @@
 """Does an episode's return depend on the other episodes of its MJX batch?
 
-``run_together`` and ``experiment`` put several runs' episodes in one evaluator call. The
-network is padding-invariant and the batch is padded to whole SIMD lanes, so on the toy task an
-episode's return is bitwise the same in any batch (tested). This script measures whether that
-holds for a MuJoCo task: ten fixed networks (OpenAI-ES's fixed topology, random parameters)
-with fixed reset seeds are evaluated
-
-* alone (the reference),
-* with ``k`` other episodes after them (their positions unchanged), and
-* with ``k`` other episodes before them (every position shifted by ``k``),
-
-for several ``k``, so that the padded batch size stays the same or grows. It prints the largest
-absolute difference of the ten returns from the reference in each case, and writes the table
-to ``benchmarks/results/batch_invariance_<device>.json`` (each row with the physics it
-stepped: ``machine_info.physics_of``). A 0 everywhere means batches do not
-change results; anything else is float rounding that depends on the batch, which the chaotic
-dynamics amplify over a long episode.
+``run_together`` and ``experiment`` put several runs' episodes in one evaluator call. This
+script evaluates ten fixed networks (OpenAI-ES's fixed topology, random parameters) with fixed
+reset seeds alone (the reference), with ``k`` other episodes after them (positions unchanged)
+and with ``k`` before them (every position shifted by ``k``), for several ``k``, and prints the
+largest absolute difference of the ten returns from the reference in each case (0 everywhere:
+batches do not change results). The table goes to
+``benchmarks/results/batch_invariance_<device>.json``, each row with the physics it stepped
+(``machine_info.physics_of``).
 
 Example::
 
@@ -38,7 +30,8 @@ import numpy as np
 from mbeann_jax import presets
 from mbeann_jax.algorithms.fixed_topology import FixedTopology, init_params, params_to_population
 from mbeann_jax.bridge.phenotype import concatenate_populations
-from mbeann_jax.evaluation.interface import get_evaluator
+from mbeann_jax.evaluation.registry import get_evaluator
+from mbeann_jax.evaluation.types import EvalBatch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from machine_info import physics_of  # noqa: E402
@@ -64,7 +57,8 @@ def measure(task: str, steps: int, others: list[int]) -> list[dict]:
         n = len(seeds)
         mean, std = np.zeros((n, d), np.float32), np.ones((n, d), np.float32)
         clip = np.full(n, 5.0, np.float32)
-        res = evaluator.evaluate(population, mean, std, seeds, np.zeros(n, bool), steps, clip)
+        batch = EvalBatch(population, mean, std, seeds, np.zeros(n, bool), clip)
+        res = evaluator.evaluate(batch, steps)
         return res.returns
 
     seeds = np.arange(N_NETWORKS, dtype=np.uint32)

@@ -1,26 +1,15 @@
 """Env-steps/s of the native MuJoCo evaluator vs the pyMBEANN way vs MJX, on the CPU.
 
-For each task, one population of grown genomes (hidden nodes, recurrent links) and one set of
-reset seeds is evaluated, one episode per genome, by:
-
-* ``native[<threads>t]``: ``mbeann_jax.evaluation.native.NativeEvaluator``
-  (``backend="mujoco"``, the float64 ``phenotype.HostNetwork``) on one thread and on all
-  cores;
-* ``reference[1p]`` and ``reference[<n>p]``: the pyMBEANN way (``benchmarks/reference_way.py``):
-  one genome at a time, dense numpy network, ``gymnasium.make`` step loop, in this process and
-  over a ``multiprocessing.Pool`` of all cores (pool start-up excluded, reported apart);
-* ``mjx[B]``: the engine's MJX evaluator on the CPU (float32, its default solver settings) at a
-  small batch, compile excluded (the first call compiles; the second is timed).
-
-Throughput is env-steps/s: the environment steps the method took (episodes end early on
-termination, so Hopper and Walker2d episodes are shorter) over the wall time of the call; on a
-shared machine, also env-steps per CPU-second (all threads of this process, plus the pool
-workers' CPU time), which the load of other processes disturbs much less. The
-methods are timed round-robin ``repeats`` times (a change of the machine's load then hits them
-alike) and each one's best time is kept; the load average is recorded. Results go to a table
-on stdout and to ``benchmarks/results/native_throughput_cpu.json`` with the machine, versions
-and sizes; every row names the physics it stepped (``physics``, ``solver_iterations``,
-``ls_iterations``, ``precision``: ``machine_info.physics_of``).
+For each task one population of grown genomes and one set of reset seeds is evaluated, one
+episode per genome, by ``native[<threads>t]`` (``NativeEvaluator``, ``backend="mujoco"``, on
+one thread and on all cores), ``reference[1p]`` / ``reference[<n>p]`` (the pyMBEANN way of
+``benchmarks/reference_way.py``, in this process and over a ``multiprocessing.Pool``, pool
+start-up apart) and ``mjx[B]`` (the MJX evaluator on the CPU at a small batch, compile
+excluded). Throughput is the env steps taken over the wall time of the call, and per
+CPU-second (this process's threads and the pool workers); the methods are timed round-robin
+``repeats`` times, each one's best kept, with the load average recorded. Results go to a table
+on stdout and to ``benchmarks/results/native_throughput_cpu.json``; every row names the
+physics it stepped (``machine_info.physics_of``).
 
 Run: ``python benchmarks/native_throughput.py [--population 64] [--max-steps 1000]``.
 """
@@ -93,8 +82,8 @@ def _best(repeats: int, fn: Any, *args: Any) -> tuple[float, Any]:
     return best, out
 
 
-def _native_steps(ev: Any, pop: Any, seeds: np.ndarray, record: np.ndarray, max_steps: int) -> int:
-    return ev.evaluate(pop, None, None, seeds, record, max_steps).env_steps
+def _native_steps(ev: Any, batch: Any, max_steps: int) -> int:
+    return ev.evaluate(batch, max_steps).env_steps
 
 
 def _pool_evaluate(pool: Any, genomes: Any, seeds: Any, max_steps: int, *_: Any) -> Any:
@@ -204,6 +193,7 @@ def run(
     from mbeann_jax.bridge.phenotype import transform
     from mbeann_jax.envs.native import default_threads
     from mbeann_jax.evaluation.native import NativeEvaluator
+    from mbeann_jax.evaluation.types import EvalBatch
 
     load_at_start = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     cores = default_threads()
@@ -249,9 +239,10 @@ def run(
         extra: dict[str, dict[str, Any]] = {}
         for n_threads in threads:
             ev = NativeEvaluator(task, threads=n_threads, obs_clip=None)
-            ev.evaluate(pop, None, None, seeds, record, min(max_steps, 5))  # warm up
+            batch = EvalBatch.of(pop, seeds, record_mask=record)
+            ev.evaluate(batch, min(max_steps, 5))  # warm up
             name = f"native[{n_threads}t]"
-            methods[name] = functools.partial(_native_steps, ev, pop, seeds, record, max_steps)
+            methods[name] = functools.partial(_native_steps, ev, batch, max_steps)
             extra[name] = {"capacity": int(pop.capacity), **physics_of(ev)}
         stack = contextlib.ExitStack()
         if reference:
@@ -345,7 +336,8 @@ def _mjx(task: str, genomes: list[Any], max_steps: int, repeats: int, add: Any) 
     import jax
 
     from mbeann_jax.bridge.phenotype import transform
-    from mbeann_jax.evaluation.mjx import make_evaluator
+    from mbeann_jax.evaluation.registry import make_evaluator
+    from mbeann_jax.evaluation.types import EvalBatch
     from mbeann_jax.settings.config import Config
 
     b = len(genomes)
@@ -360,15 +352,8 @@ def _mjx(task: str, genomes: list[Any], max_steps: int, repeats: int, add: Any) 
     )
     ev = make_evaluator(config.eval_spec(backend="mjx"))
     pop = transform(genomes)
-    d = ev.observation_size
-    args = (
-        pop,
-        np.zeros((b, d), np.float32),
-        np.ones((b, d), np.float32),
-        np.arange(b, dtype=np.uint32),
-        np.zeros(b, bool),
-        max_steps,
-    )
+    unit = np.zeros(pop.n_inputs), np.ones(pop.n_inputs)
+    args = (EvalBatch.of(pop, np.arange(b), unit), max_steps)
     t0 = time.perf_counter()
     first = ev.evaluate(*args)
     compile_seconds = first.compile_seconds or (time.perf_counter() - t0)

@@ -7,26 +7,29 @@ import dataclasses
 import pytest
 
 from mbeann_jax import cli, presets
+from mbeann_jax.evaluation.spec import EvalSpec
 from mbeann_jax.genomes.mutation import MutationConfig
-from mbeann_jax.settings.base import FREE_ON_RESUME, setting_fields
+from mbeann_jax.settings.base import setting_fields
 from mbeann_jax.settings.config import Config, MBEANNSettings
 from mbeann_jax.settings.es_config import ESSettings, OpenAIESConfig, from_mbeann_config
 from mbeann_jax.settings.task import OutputSettings, TaskSettings
 
 
 def test_every_setting_has_one_home_and_reads_through_the_bundle() -> None:
-    groups = [MBEANNSettings, MutationConfig, TaskSettings, OutputSettings]
+    groups = [MBEANNSettings, MutationConfig, TaskSettings, EvalSpec, OutputSettings]
     names = [f.name for g in groups for f in setting_fields(g)]
     assert len(names) == len(set(names)), "a setting is declared in two groups"
     assert set(Config.setting_names()) == set(names)
     es_names = [
-        f.name for g in (ESSettings, TaskSettings, OutputSettings) for f in setting_fields(g)
+        f.name
+        for g in (ESSettings, TaskSettings, EvalSpec, OutputSettings)
+        for f in setting_fields(g)
     ]
     assert sorted(OpenAIESConfig.setting_names()) == sorted(es_names)
 
     cfg = presets.paper("Hopper-v5", "split-mbeann-2", generations=3, threads=2)
     assert cfg.p_node == cfg.search.mutation.p_node == pytest.approx(0.06)
-    assert cfg.threads == cfg.evaluation.threads == 2
+    assert cfg.threads == cfg.evaluation.spec.threads == cfg.eval_spec().threads == 2
     assert cfg.checkpoint_every == cfg.output.checkpoint_every
     assert cfg.mutation_config() is cfg.search.mutation
     with pytest.raises(AttributeError, match="no setting 'wings'"):
@@ -41,7 +44,7 @@ def test_built_by_name_or_from_groups_is_the_same_config() -> None:
         search=MBEANNSettings(
             algorithm="mbeann", population=8, generations=2, mutation=MutationConfig(p_link=0.5)
         ),
-        evaluation=TaskSettings(task="PointReach-v0"),
+        evaluation=TaskSettings(spec=EvalSpec("PointReach-v0")),
         output=OutputSettings(),
     )
     assert by_name == from_groups
@@ -73,7 +76,10 @@ def test_normalized_record_frees_only_the_settings_results_do_not_depend_on() ->
     assert Config.normalized_json(saved, wanted) == wanted
     other = cfg.replace(p_param=0.5).to_json()
     assert Config.normalized_json(saved, other) != other
-    assert set(FREE_ON_RESUME) <= set(Config.setting_names())
+    free = ["threads", "devices", "slots", "chunk_steps", "checkpoint_every", "keep_checkpoints"]
+    assert (
+        sorted(Config.free_on_resume()) == sorted(OpenAIESConfig.free_on_resume()) == sorted(free)
+    )
     assert Config.normalized_json("garbage", wanted) == "garbage"
 
 

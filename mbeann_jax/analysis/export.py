@@ -56,7 +56,7 @@ def task_kind(task: str, record: dict[str, Any] | None = None) -> str:
     """
     # The task's kind needs its module; these import JAX, which an export does not otherwise.
     from mbeann_jax import problems
-    from mbeann_jax.evaluation.interface import PAPER_TASKS
+    from mbeann_jax.envs.tasks import PAPER_TASKS
 
     if task in PAPER_TASKS:
         return "gymnasium"

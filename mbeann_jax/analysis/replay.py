@@ -17,7 +17,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mbeann_jax.bridge.phenotype import HostNetwork, network_inputs, outputs_to_actions, transform
-from mbeann_jax.evaluation.interface import get_evaluator
+from mbeann_jax.evaluation.interface import EvalBatch, get_evaluator
 from mbeann_jax.formats.champion import load_champion  # re-exported: the one champion reader
 from mbeann_jax.formats.files import NoChampionError
 from mbeann_jax.formats.history_io import RunData, read_history
@@ -198,11 +198,13 @@ def mjx_returns(
     else:
         mean, std = np.asarray(norm["mean"]), np.asarray(norm["std"])
     res = ev.evaluate(
-        pop,
-        np.broadcast_to(mean.astype(np.float32), (batch, d)),
-        np.broadcast_to(std.astype(np.float32), (batch, d)),
-        (seed + np.arange(batch)).astype(np.uint32),
-        np.zeros(batch, bool),
+        EvalBatch(
+            pop,
+            np.broadcast_to(mean.astype(np.float32), (batch, d)),
+            np.broadcast_to(std.astype(np.float32), (batch, d)),
+            (seed + np.arange(batch)).astype(np.uint32),
+            np.zeros(batch, bool),
+        ),
         int(config.episode_steps if max_steps is None else max_steps),
     )
     return np.where(res.diverged, np.nan, res.returns)[:episodes]

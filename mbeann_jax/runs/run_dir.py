@@ -22,8 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from mbeann_jax.envs import TaskImportError
-from mbeann_jax.evaluation.interface import env_options_problem
+from mbeann_jax.envs import TaskImportError, env_options_problem
 from mbeann_jax.formats import checkpoint as ckpt
 from mbeann_jax.formats.champion import Champion, write_champion
 from mbeann_jax.formats.files import (

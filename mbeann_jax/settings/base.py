@@ -1,55 +1,20 @@
 """How settings are declared: frozen groups of one concern each, bundled into a run's settings.
 
-A *group* is a frozen dataclass of the settings of one concern (the algorithm's population and
-mutation rules, the task and its evaluation, the run's files), validated once in
-``__post_init__`` with an error naming the setting. Each field declared with :func:`setting`
-carries its help text, and optionally its choices; the command line builds its flags from that
-(``mbeann_jax.cli``), so a new setting is declared in one place.
-
-A *bundle* (:class:`Bundle`: ``Config`` of an MBEANN run, ``OpenAIESConfig`` of the baseline)
-holds one group of each concern. It reads like one flat namespace of settings: ``cfg.population``
-is ``cfg.search.population`` and ``cfg.p_node`` is ``cfg.search.mutation.p_node``; it is built
-and changed by setting name (``Config(task=..., population=...)``, ``cfg.replace(p_node=0.1)``)
-and written to ``config.json`` as one flat, human-readable object of all its settings. A
-setting name belongs to exactly one group.
+A group is a frozen dataclass whose fields, declared with :func:`setting`, carry their help
+text and choices (the command line's flags come from them) and are validated once in its
+``__post_init__``. A :class:`Bundle` holds one group per concern and reads, is built, changed
+and written to ``config.json`` as one flat namespace of setting names.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from collections.abc import Iterator
 from typing import Any, ClassVar
 
-MISSING = dataclasses.MISSING
-
-
-def setting(
-    default: Any = MISSING,
-    help: str = "",  # noqa: A002
-    *,
-    choices: tuple | None = None,
-    absent: Any = MISSING,
-    **kw: Any,
-):
-    """A dataclass field that is a user setting: its default, help text and choices.
-
-    Args:
-        default: the default value (a dict default is copied per instance).
-        help: one line for ``--help`` and the docs.
-        choices: the allowed values, if a fixed set.
-        absent: the value of a stored record (``config.json``, a checkpoint) that lacks the
-            setting, when that differs from ``default``: what the releases before the setting
-            existed did.
-        **kw: further :func:`dataclasses.field` arguments.
-
-    Returns:
-        The field.
-    """
-    metadata = {"help": help, "choices": choices, "absent": absent}
-    if isinstance(default, dict):
-        return dataclasses.field(default_factory=lambda: dict(default), metadata=metadata, **kw)
-    return dataclasses.field(default=default, metadata=metadata, **kw)
+from mbeann_jax.evaluation.spec import MISSING, setting  # noqa: F401  (setting: re-exported)
 
 
 def setting_fields(group: type) -> list[dataclasses.Field]:
@@ -162,7 +127,7 @@ class Bundle:
             **changes: spec fields to change (e.g. ``backend="mjx"``).
 
         Returns:
-            The :class:`~mbeann_jax.evaluation.interface.EvalSpec`.
+            The :class:`~mbeann_jax.evaluation.spec.EvalSpec`.
         """
         search, evaluation = self.search, self.evaluation  # type: ignore[attr-defined]
         return evaluation.eval_spec(search.normalize, **changes)
@@ -270,9 +235,9 @@ class Bundle:
             The settings (``self`` when nothing is left to resolve).
         """
         evaluation = self.evaluation  # type: ignore[attr-defined]
-        if evaluation.physics != "auto":
+        if evaluation.spec.physics != "auto":
             return self
-        return self.replace(physics=evaluation.resolved().physics)
+        return self.replace(physics=evaluation.resolved().spec.physics)
 
     def replace(self, **changes: Any) -> Any:
         """A validated copy with some settings changed.
@@ -329,12 +294,22 @@ class Bundle:
         return cls(**{**absent, **data})
 
     @classmethod
+    def free_on_resume(cls) -> list[str]:
+        """The settings a resumed run may change (declared ``setting(..., free_on_resume=True)``:
+        evaluation hardware and chunking, checkpoint cadence; results never depend on them).
+
+        Returns:
+            Their names, in declaration order.
+        """
+        return [f.name for _, _, f in cls._layout() if f.metadata.get("free_on_resume")]
+
+    @classmethod
     def normalized_json(cls, saved: Any, current: dict[str, Any] | None = None) -> Any:
         """A stored settings record as this release writes it, for comparing with :meth:`to_json`.
 
         A ``config.json`` or checkpoint written before a setting existed lacks it; read back,
         the setting takes its default, which is what the release that wrote it did. The
-        settings that results never depend on (:data:`FREE_ON_RESUME`: hardware, chunking,
+        settings that results never depend on (:meth:`free_on_resume`: hardware, chunking,
         checkpoint cadence) take ``current``'s values, so a resumed run may change them. A
         record that does not parse is returned as it is (and so differs).
 
@@ -349,7 +324,7 @@ class Bundle:
             record = cls.from_json(saved).to_json()
         except (ValueError, TypeError):
             return saved
-        for name in FREE_ON_RESUME:
+        for name in cls.free_on_resume():
             if current is not None and name in current and name in record:
                 record[name] = current[name]
         return record
@@ -358,23 +333,11 @@ class Bundle:
 LEGACY_MJX_SOLVER_ITERATIONS = 4
 """The MJX physics' default Newton iterations of the releases before the ``physics`` setting."""
 
-FREE_ON_RESUME: tuple[str, ...] = (
-    "threads",
-    "devices",
-    "slots",
-    "chunk_steps",
-    "checkpoint_every",
-    "keep_checkpoints",
-)
-"""Settings a resumed run may change: evaluation hardware and chunking, checkpoint cadence."""
-
 
 def _resolve(annotation: Any, owner: type) -> type:
     """The class a (possibly string) field annotation names, looked up in the owner's module."""
     if isinstance(annotation, type):
         return annotation
-    import sys
-
     module = sys.modules[owner.__module__]
     return getattr(module, str(annotation))
 
