@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from mbeann_jax.formats.champion import load_champion
+from mbeann_jax.formats.champion import DEFAULT_OBS_CLIP, load_champion
 from mbeann_jax.genomes.genome import Genome
 
 GL_HELP = (
@@ -138,7 +138,7 @@ def _champion_parts(champion: Any, task: str | None) -> tuple[Any, dict[str, Any
         genome = Genome.from_json(dict(genome))
     norm = champion.get("normalizer")
     if norm is not None:
-        clip = champion["obs_clip"]  # load_champion's: the file's, or its run's
+        clip = champion.get("obs_clip") or DEFAULT_OBS_CLIP  # load_champion always sets it
         norm = {
             "mean": np.asarray(norm["mean"], np.float64),
             "std": np.asarray(norm["std"], np.float64),

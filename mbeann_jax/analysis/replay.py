@@ -18,7 +18,10 @@ from tqdm.auto import tqdm
 
 from mbeann_jax.bridge.phenotype import HostNetwork, network_inputs, outputs_to_actions, transform
 from mbeann_jax.evaluation.interface import EvalBatch, get_evaluator
-from mbeann_jax.formats.champion import load_champion  # re-exported: the one champion reader
+from mbeann_jax.formats.champion import (  # load_champion re-exported: the one reader
+    DEFAULT_OBS_CLIP,
+    load_champion,
+)
 from mbeann_jax.formats.files import NoChampionError
 from mbeann_jax.formats.history_io import RunData, read_history
 from mbeann_jax.problems import task_kind
@@ -97,7 +100,7 @@ def _inputs(obs: np.ndarray, champion: dict[str, Any]) -> np.ndarray:
     obs = np.asarray(obs, np.float64)
     if norm is None:
         return obs
-    clip = champion["obs_clip"]  # load_champion's: the file's, or its run's
+    clip = champion.get("obs_clip") or DEFAULT_OBS_CLIP  # load_champion always sets it
     return network_inputs(obs, np.asarray(norm["mean"]), np.asarray(norm["std"]), clip)
 
 

@@ -20,8 +20,8 @@ from mbeann_jax.formats.files import FileError, read_json, write_json
 from mbeann_jax.genomes.genome import Genome
 
 DEFAULT_OBS_CLIP = 5.0
-"""The input clip of a champion file with a normalizer but no ``obs_clip`` whose run records
-none either (an OpenAI-ES file of 0.1.0: that baseline always clipped at 5)."""
+"""The input clip of a champion with a normalizer but no ``obs_clip`` (an OpenAI-ES file of
+0.1.0 whose run records none, or a champion dict built by hand): the baselines' 5."""
 
 
 class Champion(NamedTuple):
