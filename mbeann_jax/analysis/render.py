@@ -197,10 +197,41 @@ def episode_frames(
         norm = {
             "mean": np.asarray(normalizer["mean"], np.float64),
             "std": np.asarray(normalizer["std"], np.float64),
-            "clip": normalizer.get("clip", 5.0),
+            "clip": normalizer.get("clip", DEFAULT_OBS_CLIP),
         }
+    env = _make_env(task, width, height, camera, env_kwargs)
+    try:
+        check_gl()
+        frames, info = _play(env, genome, norm, task, steps, every, seed)
+    finally:
+        env.close()
+    return frames, info
+
+
+def _make_env(task: str, width: int, height: int, camera: str | None, env_kwargs: Any) -> Any:
+    """``gymnasium.make(task, render_mode="rgb_array", ...)``, its errors said for rendering."""
     import gymnasium as gym  # optional and slow to import, as MuJoCo, matplotlib and Pillow here
 
+    from mbeann_jax.envs.quiet import mujoco_warnings_to_log  # imports MuJoCo
+
+    kwargs = dict(env_kwargs or {})
+    if camera is not None:
+        kwargs.setdefault("camera_name", camera)
+    try:
+        with mujoco_warnings_to_log(task):  # HalfCheetah's settotalmass warning
+            return gym.make(task, render_mode="rgb_array", width=width, height=height, **kwargs)
+    except gym.error.Error as e:
+        raise ValueError(
+            f"cannot make Gymnasium task {task!r} for rendering ({e}); only Gymnasium MuJoCo "
+            "tasks (HalfCheetah-v5, Hopper-v5, Walker2d-v5) can be rendered"
+        ) from e
+
+
+def _play(
+    env: Any, genome: Any, norm: Any, task: str, steps: int, every: int, seed: int
+) -> tuple[list[np.ndarray], dict[str, Any]]:
+    """One episode of ``genome`` in ``env`` with the float64 host network: its frames and
+    ``{"return", "length", "terminated", "task"}``."""
     from mbeann_jax.bridge.phenotype import (  # imports JAX: only when an episode is played
         HostNetwork,
         network_inputs,
@@ -208,51 +239,33 @@ def episode_frames(
         transform,
     )
 
-    kwargs = dict(env_kwargs or {})
-    if camera is not None:
-        kwargs.setdefault("camera_name", camera)
-    from mbeann_jax.envs.quiet import mujoco_warnings_to_log  # imports MuJoCo
-
-    try:
-        with mujoco_warnings_to_log(task):  # HalfCheetah's settotalmass warning
-            env = gym.make(task, render_mode="rgb_array", width=width, height=height, **kwargs)
-    except gym.error.Error as e:
+    obs_dim = int(np.prod(env.observation_space.shape))
+    act_dim = int(np.prod(env.action_space.shape))
+    if (genome.n_inputs, genome.n_outputs) != (obs_dim, act_dim):
         raise ValueError(
-            f"cannot make Gymnasium task {task!r} for rendering ({e}); only Gymnasium MuJoCo "
-            "tasks (HalfCheetah-v5, Hopper-v5, Walker2d-v5) can be rendered"
-        ) from e
-    try:
-        check_gl()
-        obs_dim = int(np.prod(env.observation_space.shape))
-        act_dim = int(np.prod(env.action_space.shape))
-        if (genome.n_inputs, genome.n_outputs) != (obs_dim, act_dim):
-            raise ValueError(
-                f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs, but "
-                f"{task} has {obs_dim} observations and {act_dim} actions"
-            )
-        low, high = env.action_space.low, env.action_space.high
-        net = HostNetwork(transform([genome]))
-        values = net.initial_values()
-        obs, _ = env.reset(seed=seed)
-        frames = [_render(env)]
-        total, length, terminated = 0.0, 0, False
-        for t in range(steps):
-            x = np.asarray(obs, np.float64)[None]
-            if norm is not None:
-                x = network_inputs(x, norm["mean"], norm["std"], norm.get("clip", 5.0))
-            values, y = net.step(values, x)
-            action = np.clip(outputs_to_actions(y[0], low, high), low, high)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            total += float(reward)
-            length += 1
-            if (t + 1) % every == 0 or terminated or truncated:
-                frames.append(_render(env))
-            if terminated or truncated:
-                break
-    finally:
-        env.close()
-    info = {"return": total, "length": length, "terminated": bool(terminated), "task": task}
-    return frames, info
+            f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs, but "
+            f"{task} has {obs_dim} observations and {act_dim} actions"
+        )
+    low, high = env.action_space.low, env.action_space.high
+    net = HostNetwork(transform([genome]))
+    values = net.initial_values()
+    obs, _ = env.reset(seed=seed)
+    frames = [_render(env)]
+    total, length, terminated = 0.0, 0, False
+    for t in range(steps):
+        x = np.asarray(obs, np.float64)[None]
+        if norm is not None:
+            x = network_inputs(x, norm["mean"], norm["std"], norm.get("clip", DEFAULT_OBS_CLIP))
+        values, y = net.step(values, x)
+        action = np.clip(outputs_to_actions(y[0], low, high), low, high)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        length += 1
+        if (t + 1) % every == 0 or terminated or truncated:
+            frames.append(_render(env))
+        if terminated or truncated:
+            break
+    return frames, {"return": total, "length": length, "terminated": bool(terminated), "task": task}
 
 
 def _render(env: Any) -> np.ndarray:
