@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 OPENAI_ES_FORMAT = "mbeann_jax.openai_es_run"
-"""``config.json``'s ``format`` of an OpenAI-ES baseline run (see ``mbeann_jax.runs.es_run``)."""
+"""``config.json``'s ``format`` of an OpenAI-ES run of 0.1.0 (read by ``mbeann_jax.runs.run_dir``)."""
 
 _LEFTOVER_DIRS = ("champions", "checkpoints")
 """Folders a run creates before it writes ``config.json``; empty, they are what a kill at the
