@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any
 
 OPENAI_ES_FORMAT = "mbeann_jax.openai_es_run"
-"""``config.json``'s ``format`` of an OpenAI-ES run of 0.1.0 (read by ``mbeann_jax.runs.run_dir``)."""
+"""``config.json``'s ``format`` of an OpenAI-ES run of 0.1.0 (``mbeann_jax.runs.run_dir``
+reads it)."""
 
 _LEFTOVER_DIRS = ("champions", "checkpoints")
 """Folders a run creates before it writes ``config.json``; empty, they are what a kill at the
