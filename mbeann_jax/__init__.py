@@ -58,6 +58,7 @@ __all__ = [
     "History",
     "MBEANN",
     "OpenAIES",
+    "OpenAIESConfig",
     "RunRequest",
     "experiment",
     "presets",
@@ -69,9 +70,10 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "Config": ("mbeann_jax.settings.config", "Config"),
-    "History": ("mbeann_jax.runs.evolution", "History"),
+    "History": ("mbeann_jax.runs.history", "History"),
     "MBEANN": ("mbeann_jax.algorithms.mbeann", "MBEANN"),
     "OpenAIES": ("mbeann_jax.algorithms.openai_es", "OpenAIES"),
+    "OpenAIESConfig": ("mbeann_jax.settings.es_config", "OpenAIESConfig"),
     "resume": ("mbeann_jax.runs.evolution", "resume"),
     "run": ("mbeann_jax.runs.evolution", "run"),
     "run_together": ("mbeann_jax.runs.evolution", "run_together"),

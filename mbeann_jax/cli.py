@@ -1,43 +1,16 @@
-"""The ``mbeann-jax`` command line: run, resume and evaluate experiments.
+"""The ``mbeann-jax`` command line: ``run``, ``resume``, ``evaluate``, ``experiment``,
+``report`` and ``export``.
 
-Examples::
-
-    mbeann-jax run --task HalfCheetah-v5 --algorithm split-mbeann --trials 2 \\
-        --population 20 --generations 5 --episode-steps 200 --out runs/quickstart
-    mbeann-jax resume runs/quickstart
-    mbeann-jax resume runs/quickstart --generations 10       # extend the finished run
-    mbeann-jax evaluate runs/quickstart --episodes 10
-    mbeann-jax experiment --task HalfCheetah-v5 --trials 30 --out runs/halfcheetah
-    mbeann-jax report runs/halfcheetah
-    mbeann-jax export runs/quickstart/champions/trial00_best.json --out policy.py
-
-``run`` starts from the preset of the task and algorithm (``presets.for_task``: the paper's
-settings on its tasks, generic ones on a task of your own, ``--task module:attr``); every option
-given overrides one setting. ``evaluate`` replays the best champion in Gymnasium (CPU
-MuJoCo, numpy network), in the native MuJoCo backend (the exact re-check: Gymnasium's physics,
-batched over all cores) and in MJX, and prints the mean returns; given several run directories
-of one task (an experiment's halves, say), it replays the fittest champion of them all.
-``experiment`` runs several algorithms (and the ``openai-es`` baseline) on one task,
-resumably; ``report`` draws the paper's figures and Mann-Whitney U tables of run directories;
-``export`` writes a champion as a standalone Python policy that needs numpy only
-(``analysis/export.py``).
-
-The command line turns on JAX's persistent compilation cache (``$MBEANN_JAX_CACHE_DIR``,
-default ``~/.cache/mbeann_jax/xla``; set it to ``off`` to disable), so that ``resume`` and
-``evaluate`` reuse the programs ``run`` compiled.
-
-The library logs through :mod:`logging` (loggers under ``mbeann_jax``); the command line shows
-the run loop's progress (``mbeann_jax.runs`` at INFO: the OpenAI-ES baseline's generation
-lines) and every library warning on stderr (:func:`command_line_logging`). ``run``, ``resume``
-and ``experiment`` take ``--tensorboard DIR``: TensorBoard scalars of every generation
-(:class:`mbeann_jax.runs.logging_hooks.TensorBoardCallback`).
+Each command is a thin layer over the library (``mbeann_jax.run``, ``resume``,
+``analysis.replay``, ``runs.experiment``, ``analysis.report``, ``analysis.export``); ``resume``,
+``evaluate``, ``report`` and ``export`` take the run directory of any algorithm. Commands and
+options: ``README.md`` and ``mbeann-jax COMMAND --help``.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import math
 import os
@@ -49,269 +22,9 @@ from typing import Any
 import numpy as np
 
 from mbeann_jax import cli_checks
+from mbeann_jax.cli_parser import add_setting_flags, build_parser, package_version  # noqa: F401
+from mbeann_jax.cli_parser import overrides as _overrides
 from mbeann_jax.formats import files
-from mbeann_jax.settings.config import ALGORITHMS
-
-# Settings that the sub-commands take as their own arguments (or not at all) rather than as
-TASK_HELP = (
-    "HalfCheetah-v5, Hopper-v5, Walker2d-v5, PointReach-v0, or module:attr of a brax env or a "
-    "FitnessProblem of your own (mbeann_jax.problems)"
-)
-# generated flags: the task and algorithm are named explicitly.
-_NOT_FLAGS = ("task", "algorithm")
-# `experiment` compares the algorithms as the presets define them, so it does not override
-# what tells them apart.
-_NOT_EXPERIMENT_FLAGS = ("normalize",)
-
-
-def _json_object(text: str) -> dict[str, object]:
-    """A JSON object given on the command line (``--env-options '{"dt": 0.05}'``)."""
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise argparse.ArgumentTypeError(f"not JSON ({e.msg}): {text!r}") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"must be a JSON object {{...}}, got {text!r}")
-    return value
-
-
-def _flag_type(annotation: str) -> Any:
-    for name, typ in (("bool", bool), ("int", int), ("float", float), ("str", str)):
-        if annotation.split(" ")[0] == name:
-            return typ
-    if annotation.startswith("dict["):
-        return _json_object
-    raise TypeError(f"no command-line type for a setting of type {annotation}")
-
-
-def add_setting_flags(parser: argparse.ArgumentParser, skip: Sequence[str] = ()) -> list[str]:
-    """Add a ``--kebab-case`` flag for every run setting, from the settings declarations.
-
-    Every setting of :class:`~mbeann_jax.settings.config.Config` (its algorithm, evaluation and
-    output groups) gets a flag with the declaration's help text and choices; a True/False
-    setting gets ``--name`` / ``--no-name``, a dict setting (``env_options``) a JSON object. A
-    flag that is not given stays None, so the preset's value is kept.
-
-    Args:
-        parser: the sub-command's parser.
-        skip: setting names to leave out.
-
-    Returns:
-        The setting names that got a flag (the namespace attributes to read back).
-    """
-    from mbeann_jax.settings.config import Config
-
-    names = []
-    for _, _, field in Config._layout():
-        if field.name in _NOT_FLAGS or field.name in skip:
-            continue
-        flag = "--" + field.name.replace("_", "-")
-        help_text = field.metadata["help"]
-        typ = _flag_type(str(field.type))
-        if typ is bool:
-            parser.add_argument(
-                flag, action=argparse.BooleanOptionalAction, default=None, help=help_text
-            )
-        else:
-            choices = field.metadata.get("choices")
-            parser.add_argument(flag, type=typ, default=None, choices=choices, help=help_text)
-        names.append(field.name)
-    return names
-
-
-def _overrides(args: argparse.Namespace) -> dict[str, object]:
-    """The settings given on the command line (None: not given, the preset's value stays)."""
-    return {name: getattr(args, name) for name in args.setting_flags}
-
-
-def _add_champions_alias(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--no-generation-champions",
-        dest="save_generation_champions",
-        action="store_false",
-        default=None,
-        help="only the best-ever and the final generation's champion files (same as "
-        "--no-save-generation-champions)",
-    )
-
-
-def package_version() -> str:
-    """The installed package's version (``importlib.metadata``), or the source's when the
-    package is not installed (a checkout on ``PYTHONPATH``).
-
-    Returns:
-        The version, e.g. ``"0.1.0"``.
-    """
-    from importlib import metadata
-
-    try:
-        return metadata.version("mbeann-jax")
-    except metadata.PackageNotFoundError:
-        from mbeann_jax import __version__
-
-        return __version__
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser.
-
-    Returns:
-        The parser with the ``run``, ``resume`` and ``evaluate`` sub-commands.
-    """
-    parser = argparse.ArgumentParser(
-        prog="mbeann-jax", description="MBEANN-family neuroevolution on MJX locomotion tasks."
-    )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("run", help="start a run")
-    p.add_argument("--task", required=True, help=TASK_HELP)
-    p.add_argument("--algorithm", required=True, choices=ALGORITHMS)
-    p.add_argument("--trials", type=int, default=1, help="independent trials (batched)")
-    p.add_argument("--seed", type=int, default=0, help="run seed; trial k uses seed + k")
-    p.add_argument("--out", default=None, help="run directory (default runs/<task>-<algorithm>)")
-    p.set_defaults(setting_flags=add_setting_flags(p))
-    _add_champions_alias(p)
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _add_tensorboard_flag(p)
-
-    p = sub.add_parser(
-        "resume",
-        help="continue a run from its newest intact checkpoint (or a given generation's), "
-        "optionally to a new generation count",
-    )
-    p.add_argument("run_dir")
-    p.add_argument(
-        "--from-generation",
-        type=int,
-        default=None,
-        metavar="G",
-        help="resume from the checkpoint of generation G (0: start again), dropping the "
-        "history rows, champions and checkpoints after it",
-    )
-    p.add_argument(
-        "--generations",
-        type=int,
-        default=None,
-        metavar="N",
-        help="run to N generations: extends a finished run (equal to a run started with N)",
-    )
-    p.add_argument("--no-progress", action="store_true")
-    _add_tensorboard_flag(p)
-
-    p = sub.add_parser(
-        "evaluate",
-        help="replay the best champion in Gymnasium and MJX (of one run, or the fittest of "
-        "several runs of one task, e.g. the trials of one experiment split over several runs)",
-    )
-    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--trial", type=int, default=None, help="one trial's champion (default best)")
-    p.add_argument("--seed", type=int, default=0, help="first reset seed")
-    p.add_argument("--max-steps", type=int, default=None, help="default: the run's episode length")
-    p.add_argument("--no-gymnasium", action="store_true")
-    p.add_argument("--no-native", action="store_true", help="skip the native MuJoCo re-check")
-    p.add_argument("--no-mjx", action="store_true")
-    p.add_argument(
-        "--mjx-batch",
-        type=int,
-        default=None,
-        help="MJX batch (default the run's trials x population, whose compiled program the "
-        "cache may hold; on a CPU a batch of --episodes is much faster)",
-    )
-    p = sub.add_parser("experiment", help="run several algorithms on one task (resumable)")
-    p.add_argument("--task", required=True, help=TASK_HELP)
-    p.add_argument(
-        "--algorithms",
-        default=",".join(ALGORITHMS),
-        help="comma-separated (default: the paper's four; add openai-es for the ES baseline)",
-    )
-    p.add_argument("--trials", type=int, default=30, help="independent trials per algorithm")
-    p.add_argument("--seed", type=int, default=0, help="seed shared by the algorithms")
-    p.add_argument("--out", default=None, help="experiment directory (default runs/<task>)")
-    p.set_defaults(setting_flags=add_setting_flags(p, skip=_NOT_EXPERIMENT_FLAGS))
-    _add_champions_alias(p)
-    p.add_argument(
-        "--stop-after", type=int, default=None, help="at most N generations per algorithm now"
-    )
-    p.add_argument(
-        "--time-limit",
-        type=float,
-        default=None,
-        help="seconds this call may run: stops cleanly with a checkpoint before a generation "
-        "that would end past it (run the same command again to resume)",
-    )
-    p.add_argument(
-        "--es-env-steps",
-        type=int,
-        default=None,
-        help="openai-es: env-step budget per trial (default SPLIT-MBEANN's mean, from the "
-        "same experiment); given, the baseline runs beside the MBEANN runs in their device "
-        "batch, or alone for several experiments' trials",
-    )
-    p.add_argument(
-        "--es-trials",
-        type=int,
-        default=None,
-        help="openai-es (with --es-env-steps): its number of trials, if not --trials",
-    )
-    p.add_argument(
-        "--es-seed",
-        type=int,
-        default=None,
-        help="openai-es (with --es-env-steps): its first seed, if not --seed",
-    )
-    p.add_argument(
-        "--no-batch-algorithms",
-        action="store_true",
-        help="run the algorithms one after the other instead of in shared device batches",
-    )
-    p.add_argument("--no-report", action="store_true", help="skip the report at the end")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _add_tensorboard_flag(p)
-
-    p = sub.add_parser("report", help="the paper's figures and Mann-Whitney U tables of runs")
-    p.add_argument("run_dirs", nargs="+", help="run directories or experiment directories")
-    p.add_argument("--out", default=None, help="output directory (default <first>/report)")
-    p.add_argument("--alpha", type=float, default=0.05, help="significance level")
-    p.add_argument(
-        "--gymnasium-episodes",
-        type=int,
-        default=0,
-        metavar="N",
-        help="replay each algorithm's best-ever champion for N episodes in gymnasium.make "
-        "(reset seeds 0..N-1) and add the returns to the report (default 0: no replay)",
-    )
-    p.add_argument(
-        "--trial-episodes",
-        type=int,
-        default=0,
-        metavar="N",
-        help="replay every trial's best-ever champion for N episodes in gymnasium.make and "
-        "test the per-trial mean returns pairwise like the fitness, with a figure of each "
-        "champion's fitness against its mean return (default 0: no replay)",
-    )
-
-    p = sub.add_parser("export", help="write a champion as a standalone Python policy (numpy only)")
-    p.add_argument("champion", metavar="CHAMPION_JSON", help="a champion file of a run")
-    p.add_argument("--format", default="numpy", choices=("numpy",), help="the export format")
-    p.add_argument(
-        "--out",
-        default=None,
-        metavar="FILE.py",
-        help="the file to write (default <algorithm>_<task>_<champion>.py here)",
-    )
-    return parser
-
-
-def _add_tensorboard_flag(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--tensorboard",
-        default=None,
-        metavar="DIR",
-        help="write TensorBoard scalars of every generation (best, mean, best_ever, sizes, "
-        "env steps) per run and trial into DIR (needs tensorboardX)",
-    )
 
 
 @contextlib.contextmanager
@@ -320,17 +33,22 @@ def _tensorboard(args: argparse.Namespace):
     if getattr(args, "tensorboard", None) is None:
         yield None
         return
-    from mbeann_jax.runs.logging_hooks import TensorBoardCallback
+    from mbeann_jax.runs.logging_hooks import TensorBoardCallback  # lazily: no JAX for --help
 
     with TensorBoardCallback(args.tensorboard) as tb:
         yield tb
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from mbeann_jax import presets
+    from mbeann_jax import presets  # lazily: the parser answers without loading JAX
     from mbeann_jax.runs.evolution import run
+    from mbeann_jax.settings import es_config
 
-    config = presets.for_task(args.task, args.algorithm, **_overrides(args))
+    if args.algorithm == es_config.ALGORITHM:  # the baseline, as an experiment sets it up
+        mbeann = presets.for_task(args.task, "in-mbeann", **_overrides(args))
+        config = es_config.from_mbeann_config(mbeann)
+    else:
+        config = presets.for_task(args.task, args.algorithm, **_overrides(args))
     out = args.out or f"runs/{args.task}-{args.algorithm}"
     files.check_output_dir(out, "run")
     with _tensorboard(args) as callback:
@@ -374,7 +92,7 @@ def _summary(history, out: str) -> int:
 
 
 def _cmd_resume(args: argparse.Namespace) -> int:
-    from mbeann_jax.runs.evolution import resume
+    from mbeann_jax.runs.evolution import resume  # lazily: the parser answers without loading JAX
 
     with _tensorboard(args) as callback:
         history = resume(
@@ -388,23 +106,24 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from mbeann_jax.analysis import replay
+    from mbeann_jax.analysis import replay  # lazily: the parser answers without loading JAX
     from mbeann_jax.problems import task_kind
-    from mbeann_jax.runs.evolution import read_run_config
+    from mbeann_jax.runs.run_dir import read_run
     from mbeann_jax.settings.config import PAPER_TASKS
 
     if args.mjx_batch is not None and args.mjx_batch < 1:
         raise ValueError(f"--mjx-batch must be >= 1, got {args.mjx_batch}")
-    configs = {Path(d): read_run_config(d) for d in args.run_dirs}
-    cli_checks.check_trial(args.trial, {d: trials for d, (_, trials, _) in configs.items()})
-    tasks = sorted({config.task for config, _, _ in configs.values()})
+    specs = {Path(d): read_run(d) for d in args.run_dirs}
+    cli_checks.check_trial(args.trial, {d: spec.trials for d, spec in specs.items()})
+    tasks = sorted({spec.config.task for spec in specs.values()})
     if len(tasks) > 1:
         raise ValueError(f"evaluate pools runs of one task; these run {', '.join(tasks)}")
     champion = replay.load_best_champion(args.run_dirs, args.trial)
     # The champion is replayed under its own run's settings (episode length, env options,
     # batch), which pooled runs of one task may not share; its file is RUN_DIR/champions/*.
     run_dir = Path(champion["path"]).parent.parent
-    config, trials, _ = configs[run_dir]
+    spec = specs[run_dir]
+    config = spec.config
     steps = args.max_steps or config.episode_steps
     print(
         f"champion {champion['path']}: trial {champion['trial']}, generation "
@@ -430,7 +149,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.seed,
             max_steps=steps,
             threads=config.threads,
-            obs_clip=champion.get("obs_clip") or config.obs_clip,
+            obs_clip=champion["obs_clip"],
             **config.env_kwargs(),
         )
         print(
@@ -448,7 +167,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.episodes,
             steps,
             args.seed,
-            batch=args.mjx_batch or trials * config.population,
+            batch=args.mjx_batch or spec.trials * _episodes_per_trial(config),
             capacity=capacity,
         )
         m = float(np.nanmean(r)) if np.any(np.isfinite(r)) else math.nan
@@ -459,7 +178,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_experiment(args: argparse.Namespace) -> int:
-    from mbeann_jax.analysis.report import report
+    from mbeann_jax.analysis.report import report  # lazily: the parser answers without loading JAX
     from mbeann_jax.runs.experiment import experiment
 
     out = args.out or f"runs/{args.task}"
@@ -492,7 +211,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from mbeann_jax.analysis.report import report
+    from mbeann_jax.analysis.report import report  # lazily: the parser answers without loading JAX
 
     out = args.out or str(Path(args.run_dirs[0]) / "report")
     rep = report(
@@ -511,7 +230,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from mbeann_jax.analysis.export import export_numpy
+    from mbeann_jax.analysis.export import export_numpy  # lazily: no JAX for --help
 
     out = export_numpy(args.champion, args.out)
     print(f"wrote {out} (import its Policy, or run it: python {out} --help says how)")
@@ -521,6 +240,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _print_returns(simulator: str, returns: Sequence[float]) -> None:
     """One line of per-episode returns (``evaluate``), e.g. ``mjx returns: 1.0 2.5``."""
     print(f"{simulator} returns: " + " ".join(f"{x:.1f}" for x in returns))
+
+
+def _episodes_per_trial(config: Any) -> int:
+    """A run's episodes per trial and generation: MBEANN's population, OpenAI-ES's
+    ``episodes_per_generation``."""
+    per_trial = getattr(config, "episodes_per_generation", None)
+    return int(config.population if per_trial is None else per_trial)
 
 
 def _champion_capacity(run_dir: str | os.PathLike[str], champion: dict) -> int | None:
@@ -544,7 +270,7 @@ def enable_compilation_cache() -> str | None:
     Returns:
         The cache directory in use, or None.
     """
-    import jax
+    import jax  # lazily: the parser answers without loading JAX
 
     path = os.environ.get(
         "MBEANN_JAX_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "mbeann_jax", "xla")
@@ -597,7 +323,7 @@ def command_line_logging():
     """Inside the block, the library's log records are the command line's output on stderr.
 
     The ``mbeann_jax`` logger gets level INFO and a handler that passes the run loop's INFO
-    records (``mbeann_jax.runs``: the OpenAI-ES baseline's generation lines) and every WARNING
+    records (``mbeann_jax.runs``: a stop at a callback's request) and every WARNING
     or worse (a time limit's stop among them), written as plain lines (INFO) or as
     ``mbeann-jax: warning: ...``. Its records stop there: they do not reach the root logger,
     whose handler, when a library installed one (absl's ``logging.basicConfig()`` when orbax

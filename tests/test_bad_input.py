@@ -297,7 +297,7 @@ def test_evaluate_options_out_of_range(toy_run, argv, message, capsys):
     assert message in err
 
 
-def test_evaluate_on_an_openai_es_folder_says_what_is_supported(tmp_path, capsys):
+def test_an_openai_es_record_without_its_settings_names_what_it_lacks(tmp_path, capsys):
     es = tmp_path / "openai-es"
     es.mkdir()
     record = {
@@ -309,11 +309,10 @@ def test_evaluate_on_an_openai_es_folder_says_what_is_supported(tmp_path, capsys
         "seed": 0,
     }
     (es / "config.json").write_text(json.dumps(record))
-    err = _error(["evaluate", str(es)], capsys)
-    assert "is an OpenAI-ES baseline run's" in err
-    assert "`evaluate` and `resume` take MBEANN-family run directories" in err
-    assert "--gymnasium-episodes" in err
-    assert "is an OpenAI-ES" in _error(["resume", str(es)], capsys)
+    for command in ("evaluate", "resume"):
+        err = _error([command, str(es)], capsys)
+        assert f"{es / 'config.json'} holds an invalid run configuration" in err
+        assert "OpenAI-ES lacks the setting(s): pairs, generations" in err
 
 
 @pytest.mark.parametrize("alpha", ["7", "0", "1", "-0.1", "nan"])
@@ -422,9 +421,10 @@ def test_ctrl_c_or_sigterm_saves_the_last_generation_and_ends_with_one_line(
     assert done - 1 <= step <= done  # a generation cut short by the signal is dropped
     # ... and the run resumes from it (one generation here: it is configured for 100000).
     from mbeann_jax.runs.evolution import run
-    from mbeann_jax.runs.mbeann_files import read_run_config
+    from mbeann_jax.runs.run_dir import read_run
 
-    config, trials, seed = read_run_config(out)
+    spec = read_run(out)
+    config, trials, seed = spec.config, spec.trials, spec.seed
     history = run(config, trials, seed, out, resume=True, stop_after=1, progress=False)
     assert len(history.rows) == step + 1
     assert read_history(out / "history.csv")["generation"].size == len(history.rows)

@@ -1,45 +1,9 @@
 """Export a champion as one self-contained Python file that needs numpy only.
 
-``export_numpy(champion, out)`` (``mbeann-jax export CHAMPION --format numpy``) writes a
-Python file that holds everything a champion's actions depend on, so that it can be run,
-read or converted without this library:
-
-* the parameters as the networks run them: each weight and bias rounded to float32 (as
-  :func:`~mbeann_jax.bridge.phenotype.transform` compiles them), written as the float64
-  decimals equal to those float32 values, node by node in the library's slot order (slot =
-  node id: inputs, outputs, hidden nodes), each node's links in source-slot order;
-* the network step of :class:`~mbeann_jax.bridge.phenotype.HostNetwork`, the float64 host
-  network that the native MuJoCo backend and the Gymnasium replay run: the gain
-  :data:`~mbeann_jax.bridge.phenotype.GAIN`, the two-phase update (every hidden node from the
-  current inputs and the previous step's values, then every output from the current inputs,
-  the new hidden values and the previous outputs), each weighted sum taken over the node's
-  links in source-slot order from 0.0, the sigmoid ``1 / (1 + exp(-u))`` with the C
-  library's ``exp`` (what ``scipy.special.expit`` computes);
-* the input ``clip((obs - mean) / std, -clip, clip)`` with the champion's normalizer (none for
-  MBEANN without normalization) and the action mapping ``y (high - low) + low`` with the
-  library's bounds ``[-1, 1]`` (``2 y - 1``) whatever the environment's action space;
-* the task, its Gymnasium options and episode length (from the run's ``config.json`` next to
-  the ``champions/`` folder, when there is one) for its ``__main__``, which plays episodes in
-  ``gymnasium.make(task)`` when Gymnasium is installed.
-
-A champion of a task that is not a Gymnasium one is exported for what it was evaluated on
-(:func:`task_kind`): an env's (``PointReach-v0``, a brax env of the user's) acts as above, step
-by step, and its ``__main__`` prints its first action for an observation and how to call it; a
-:class:`~mbeann_jax.problems.FitnessProblem`'s ``Policy()(x)`` is what the fitness function's
-``forward(params, x)`` gave (the outputs in [0, 1] of one update from the zero state, for
-inputs of shape ``(..., n_inputs)`` as given: no normalizer, no action mapping), and its
-``__main__`` prints them for an input (``--input 0,1``). Telling the two apart imports the
-task's module, so a task of the user's is exported where its module can be imported.
-
-The exported policy's actions equal those of the library's host network bit for bit, so its
-returns in ``gymnasium.make`` equal :func:`mbeann_jax.analysis.replay.gymnasium_returns`
-episode for episode (``tests/test_export.py``). The MJX evaluator runs the float32 device
-network (:func:`~mbeann_jax.bridge.phenotype.forward`), which agrees with it to float32
-rounding only. The champion file format is in ``docs/formats.md``.
-
-Example:
-    >>> export_numpy("runs/x/champions/trial00_best.json", "policy.py")  # doctest: +SKIP
-    >>> # python policy.py --episodes 5, or: from policy import Policy
+``export_numpy(champion, out)`` (``mbeann-jax export``) writes the champion's parameters, the
+host network's step, the input clip and the action mapping, so that its actions equal the
+library's host network's bit for bit. What the file holds: ``docs/architecture.md``
+("Module notes").
 """
 
 from __future__ import annotations
@@ -52,20 +16,17 @@ from typing import Any
 
 import numpy as np
 
+from mbeann_jax.formats.champion import load_champion
 from mbeann_jax.formats.files import FileError
+from mbeann_jax.formats.history_io import load_config
 
 FORMATS = ("numpy",)
 """The export formats."""
-
-DEFAULT_OBS_CLIP = 5.0
-"""The input clip of a normalized champion whose file and run name none (the replay's)."""
 
 
 def _run_record(champion_path: Path) -> dict[str, Any]:
     """The ``config.json`` of the run a champion file belongs to (``../config.json``), or
     ``{}``."""
-    from mbeann_jax.formats.history_io import load_config
-
     if champion_path.resolve().parent.name != "champions":
         return {}
     return load_config(champion_path.resolve().parent.parent)
@@ -93,6 +54,7 @@ def task_kind(task: str, record: dict[str, Any] | None = None) -> str:
         ValueError: when the task's module cannot be imported (a
             :class:`~mbeann_jax.envs.TaskImportError`, naming it) or the task is unknown.
     """
+    # The task's kind needs its module; these import JAX, which an export does not otherwise.
     from mbeann_jax import problems
     from mbeann_jax.envs.tasks import PAPER_TASKS
 
@@ -137,7 +99,7 @@ def champion_network(champion: dict[str, Any]) -> dict[str, Any]:
     """The network of a loaded champion as the host network runs it.
 
     Args:
-        champion: a champion dict (:func:`~mbeann_jax.formats.history_io.load_champion`).
+        champion: a champion dict (:func:`~mbeann_jax.formats.champion.load_champion`).
 
     Returns:
         ``{"n_inputs", "n_outputs", "n_nodes", "hidden", "outputs"}``; ``hidden`` and
@@ -147,7 +109,7 @@ def champion_network(champion: dict[str, Any]) -> dict[str, Any]:
         :class:`~mbeann_jax.bridge.phenotype.HostNetwork` sums; a link of weight 0 adds
         nothing and is left out.
     """
-    from mbeann_jax.bridge.phenotype import transform
+    from mbeann_jax.bridge.phenotype import transform  # imports JAX: only when compiled
 
     genome = champion["genome"]
     pop = transform([genome])
@@ -169,17 +131,6 @@ def champion_network(champion: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _input_clip(champion: dict[str, Any], settings: dict[str, Any]) -> float | None:
-    """The clip of a champion's normalized inputs: the file's ``obs_clip``, else (an OpenAI-ES
-    champion, whose file has none) the run's, else 5; None without a normalizer."""
-    if champion.get("normalizer") is None:
-        return None
-    if champion.get("obs_clip") is not None:
-        return float(champion["obs_clip"])
-    clip = settings.get("obs_clip")
-    return DEFAULT_OBS_CLIP if clip is None else float(clip)
-
-
 def numpy_source(champion_path: str | os.PathLike[str]) -> str:
     """The text of the standalone numpy policy of a champion file (see the module docstring).
 
@@ -198,8 +149,7 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
             imported here (:func:`task_kind`).
     """
     import mbeann_jax
-    from mbeann_jax.bridge.phenotype import GAIN
-    from mbeann_jax.formats.history_io import load_champion
+    from mbeann_jax.bridge.phenotype import GAIN  # imports JAX: only when a file is written
 
     path = Path(champion_path)
     champion = load_champion(path)
@@ -242,7 +192,7 @@ def numpy_source(champion_path: str | os.PathLike[str]) -> str:
         gain=_float(GAIN),
         mean=_vector(None if norm is None else norm["mean"]),
         std=_vector(None if norm is None else norm["std"]),
-        clip=repr(_input_clip(champion, settings)),
+        clip=repr(champion["obs_clip"]),
         hidden=_node_table(net["hidden"]),
         outputs=_node_table(net["outputs"]),
     )
@@ -271,8 +221,6 @@ def export_numpy(
         FileError: a missing, non-champion or damaged champion file, or an output path that is
             a folder or in a folder that does not exist.
     """
-    from mbeann_jax.formats.history_io import load_champion
-
     source = numpy_source(champion_path)
     if out is None:
         out = default_output(champion_path, load_champion(champion_path))

@@ -1,36 +1,15 @@
 """Render a champion's episode with MuJoCo's renderer, headless included.
 
-:func:`episode_frames` plays one episode of a champion (a genome plus the normalizer it was
-evolved with) in the Gymnasium environment of its task, created with
-``gymnasium.make(task, render_mode="rgb_array", width=..., height=...)``, which draws with
-``mujoco.Renderer``. The network runs on the host (``phenotype.transform`` then
-``phenotype.HostNetwork``, float64): ``action = low + y (high - low)`` (``2 y - 1``) of the
-normalized observation ``clip((obs - mean) / std, -c, c)`` with the champion's normalizer and
-``obs_clip`` c (the raw observation when the champion has no normalizer, as MBEANN).
-
-Headless machines need an off-screen OpenGL: OSMesa on a CPU machine
-(``apt-get install -y libosmesa6`` and ``MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa``) or Mesa's
-EGL, which renders on the CPU as well (``MUJOCO_GL=egl PYOPENGL_PLATFORM=egl``) and on a GPU
-machine uses the GPU; :func:`headless_backend` picks the one whose library is
-installed. MuJoCo reads ``MUJOCO_GL`` when it is first imported, so set it
-before importing ``mujoco`` (or anything that imports it); :func:`configure_headless_gl` does
-that when it is still possible. :func:`check_gl` renders one tiny frame and raises a
-``RuntimeError`` that says what to install and set when no OpenGL context can be made, instead
-of MuJoCo's ``mjr_makeContext`` fatal error.
-
-:func:`frames_to_strip` tiles a few frames into one image and :func:`frames_to_animation` makes
-a matplotlib animation (``anim.to_jshtml()`` shows it in a notebook without ffmpeg);
-:func:`save_gif` writes an animated GIF with Pillow.
-
-Example:
-    >>> configure_headless_gl()                                   # doctest: +SKIP
-    >>> frames, info = episode_frames("runs/x/champions/trial00_best.json", steps=200)
-    ... # doctest: +SKIP
-    >>> plt.imshow(frames_to_strip(frames, n=6))                  # doctest: +SKIP
+:func:`episode_frames` plays one episode in ``gymnasium.make(task, render_mode="rgb_array")``
+with the float64 host network; :func:`headless_backend`, :func:`configure_headless_gl` and
+:func:`check_gl` set up off-screen OpenGL (OSMesa or EGL); :func:`frames_to_strip`,
+:func:`frames_to_animation` and :func:`save_gif` show frames. Headless set-up:
+``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 import sys
 import warnings
@@ -39,6 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mbeann_jax.formats.champion import DEFAULT_OBS_CLIP, load_champion
+from mbeann_jax.genomes.genome import Genome
 
 GL_HELP = (
     "no OpenGL available for MuJoCo rendering (MUJOCO_GL={gl!r}): {err}. On a headless CPU "
@@ -66,8 +48,6 @@ def headless_backend() -> str:
     Returns:
         The backend name, a value for ``MUJOCO_GL``.
     """
-    import ctypes.util
-
     if ctypes.util.find_library("OSMesa"):
         return "osmesa"
     if ctypes.util.find_library("EGL"):
@@ -112,7 +92,7 @@ def check_gl() -> str:
         RuntimeError: with install/set-up instructions when no OpenGL context can be made.
     """
     try:
-        import mujoco
+        import mujoco  # read MUJOCO_GL when first imported: configure_headless_gl goes first
     except Exception as e:  # pragma: no cover - mujoco is a dependency
         raise _gl_error(e) from e
     model = mujoco.MjModel.from_xml_string(
@@ -142,9 +122,6 @@ def check_gl() -> str:
 
 def _champion_parts(champion: Any, task: str | None) -> tuple[Any, dict[str, Any] | None, str]:
     """(genome, normalizer or None, task) of a champion path, dict or Genome."""
-    from mbeann_jax.formats.history_io import load_champion
-    from mbeann_jax.genomes.genome import Genome
-
     if isinstance(champion, (str, os.PathLike)):
         champion = load_champion(Path(champion))
     if isinstance(champion, Genome):
@@ -161,7 +138,7 @@ def _champion_parts(champion: Any, task: str | None) -> tuple[Any, dict[str, Any
         genome = Genome.from_json(dict(genome))
     norm = champion.get("normalizer")
     if norm is not None:
-        clip = champion.get("obs_clip", 5.0)
+        clip = champion.get("obs_clip") or DEFAULT_OBS_CLIP  # load_champion always sets it
         norm = {
             "mean": np.asarray(norm["mean"], np.float64),
             "std": np.asarray(norm["std"], np.float64),
@@ -188,7 +165,7 @@ def episode_frames(
     """Play one episode of a champion in its Gymnasium task and render frames.
 
     Args:
-        champion: a champion file path, a champion dict (``history_io.load_champion``, its
+        champion: a champion file path, a champion dict (``formats.champion.load_champion``, its
             ``genome`` a ``Genome`` or its JSON) or a bare ``Genome``.
         task: the Gymnasium task id (default: the champion's ``task``).
         steps: maximum number of environment steps (the episode may terminate earlier).
@@ -220,62 +197,75 @@ def episode_frames(
         norm = {
             "mean": np.asarray(normalizer["mean"], np.float64),
             "std": np.asarray(normalizer["std"], np.float64),
-            "clip": normalizer.get("clip", 5.0),
+            "clip": normalizer.get("clip", DEFAULT_OBS_CLIP),
         }
-    import gymnasium as gym
+    env = _make_env(task, width, height, camera, env_kwargs)
+    try:
+        check_gl()
+        frames, info = _play(env, genome, norm, task, steps, every, seed)
+    finally:
+        env.close()
+    return frames, info
 
-    from mbeann_jax.bridge.phenotype import (
+
+def _make_env(task: str, width: int, height: int, camera: str | None, env_kwargs: Any) -> Any:
+    """``gymnasium.make(task, render_mode="rgb_array", ...)``, its errors said for rendering."""
+    import gymnasium as gym  # optional and slow to import, as MuJoCo, matplotlib and Pillow here
+
+    from mbeann_jax.envs.quiet import mujoco_warnings_to_log  # imports MuJoCo
+
+    kwargs = dict(env_kwargs or {})
+    if camera is not None:
+        kwargs.setdefault("camera_name", camera)
+    try:
+        with mujoco_warnings_to_log(task):  # HalfCheetah's settotalmass warning
+            return gym.make(task, render_mode="rgb_array", width=width, height=height, **kwargs)
+    except gym.error.Error as e:
+        raise ValueError(
+            f"cannot make Gymnasium task {task!r} for rendering ({e}); only Gymnasium MuJoCo "
+            "tasks (HalfCheetah-v5, Hopper-v5, Walker2d-v5) can be rendered"
+        ) from e
+
+
+def _play(
+    env: Any, genome: Any, norm: Any, task: str, steps: int, every: int, seed: int
+) -> tuple[list[np.ndarray], dict[str, Any]]:
+    """One episode of ``genome`` in ``env`` with the float64 host network: its frames and
+    ``{"return", "length", "terminated", "task"}``."""
+    from mbeann_jax.bridge.phenotype import (  # imports JAX: only when an episode is played
         HostNetwork,
         network_inputs,
         outputs_to_actions,
         transform,
     )
 
-    kwargs = dict(env_kwargs or {})
-    if camera is not None:
-        kwargs.setdefault("camera_name", camera)
-    from mbeann_jax.envs.quiet import mujoco_warnings_to_log
-
-    try:
-        with mujoco_warnings_to_log(task):  # HalfCheetah's settotalmass warning
-            env = gym.make(task, render_mode="rgb_array", width=width, height=height, **kwargs)
-    except gym.error.Error as e:
+    obs_dim = int(np.prod(env.observation_space.shape))
+    act_dim = int(np.prod(env.action_space.shape))
+    if (genome.n_inputs, genome.n_outputs) != (obs_dim, act_dim):
         raise ValueError(
-            f"cannot make Gymnasium task {task!r} for rendering ({e}); only Gymnasium MuJoCo "
-            "tasks (HalfCheetah-v5, Hopper-v5, Walker2d-v5) can be rendered"
-        ) from e
-    try:
-        check_gl()
-        obs_dim = int(np.prod(env.observation_space.shape))
-        act_dim = int(np.prod(env.action_space.shape))
-        if (genome.n_inputs, genome.n_outputs) != (obs_dim, act_dim):
-            raise ValueError(
-                f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs, but "
-                f"{task} has {obs_dim} observations and {act_dim} actions"
-            )
-        low, high = env.action_space.low, env.action_space.high
-        net = HostNetwork(transform([genome]))
-        values = net.initial_values()
-        obs, _ = env.reset(seed=seed)
-        frames = [_render(env)]
-        total, length, terminated = 0.0, 0, False
-        for t in range(steps):
-            x = np.asarray(obs, np.float64)[None]
-            if norm is not None:
-                x = network_inputs(x, norm["mean"], norm["std"], norm.get("clip", 5.0))
-            values, y = net.step(values, x)
-            action = np.clip(outputs_to_actions(y[0], low, high), low, high)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            total += float(reward)
-            length += 1
-            if (t + 1) % every == 0 or terminated or truncated:
-                frames.append(_render(env))
-            if terminated or truncated:
-                break
-    finally:
-        env.close()
-    info = {"return": total, "length": length, "terminated": bool(terminated), "task": task}
-    return frames, info
+            f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs, but "
+            f"{task} has {obs_dim} observations and {act_dim} actions"
+        )
+    low, high = env.action_space.low, env.action_space.high
+    net = HostNetwork(transform([genome]))
+    values = net.initial_values()
+    obs, _ = env.reset(seed=seed)
+    frames = [_render(env)]
+    total, length, terminated = 0.0, 0, False
+    for t in range(steps):
+        x = np.asarray(obs, np.float64)[None]
+        if norm is not None:
+            x = network_inputs(x, norm["mean"], norm["std"], norm.get("clip", DEFAULT_OBS_CLIP))
+        values, y = net.step(values, x)
+        action = np.clip(outputs_to_actions(y[0], low, high), low, high)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        length += 1
+        if (t + 1) % every == 0 or terminated or truncated:
+            frames.append(_render(env))
+        if terminated or truncated:
+            break
+    return frames, {"return": total, "length": length, "terminated": bool(terminated), "task": task}
 
 
 def _render(env: Any) -> np.ndarray:

@@ -1,17 +1,8 @@
 """Replay saved champions: in the real Gymnasium environment (CPU MuJoCo) and in MJX.
 
-A champion file (``champions/trial{k:02d}_best.json``, format in ``docs/architecture.md``)
-holds the genome and the normalizer it was evolved with. :func:`gymnasium_returns` runs it in
-``gymnasium.make(task)`` with the float64 :class:`~mbeann_jax.bridge.phenotype.HostNetwork`;
-:func:`mjx_returns` runs it in the run's own evaluator (same batch program as evolution).
-:func:`replay_best_champion` and :func:`replay_trial_champions` replay the champions of the
-pooled runs of one algorithm (``history_io.RunData``), as ``report`` does.
-Network input: ``clip((obs - mean) / std, -obs_clip, obs_clip)`` with the champion's
-normalizer, or the raw observation when it has none (MBEANN).
-
-Example:
-    >>> champ = load_best_champion("runs/x")                  # doctest: +SKIP
-    >>> gymnasium_returns(champ, episodes=10, max_steps=1000)  # doctest: +SKIP
+:func:`gymnasium_returns` runs a champion in ``gymnasium.make(task)`` with the float64 host
+network, :func:`mjx_returns` in the run's own evaluator; :func:`replay_best_champion` and
+:func:`replay_trial_champions` replay the champions of pooled runs, as ``report`` does.
 """
 
 from __future__ import annotations
@@ -23,13 +14,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from mbeann_jax.bridge.phenotype import HostNetwork, network_inputs, outputs_to_actions, transform
-from mbeann_jax.formats.files import NoChampionError
-from mbeann_jax.formats.history_io import (
-    RunData,
-    load_champion,  # re-exported: one reader of champions
+from mbeann_jax.evaluation.interface import EvalBatch, get_evaluator
+from mbeann_jax.formats.champion import (  # load_champion re-exported: the one reader
+    DEFAULT_OBS_CLIP,
+    load_champion,
 )
+from mbeann_jax.formats.files import NoChampionError
+from mbeann_jax.formats.history_io import RunData, read_history
+from mbeann_jax.problems import task_kind
 from mbeann_jax.settings.config import Config
 
 
@@ -82,8 +77,6 @@ def _no_finite_fitness(run_dir: str | os.PathLike[str], trial: int | None) -> st
     (NaN or infinite) counts as ``-inf`` and never becomes a champion. Returns ``""`` when
     the history has a finite fitness for ``trial`` (None: any trial), or cannot be read.
     """
-    from mbeann_jax.formats.history_io import read_history
-
     try:
         h = read_history(Path(run_dir) / "history.csv")
     except (OSError, ValueError):
@@ -107,7 +100,7 @@ def _inputs(obs: np.ndarray, champion: dict[str, Any]) -> np.ndarray:
     obs = np.asarray(obs, np.float64)
     if norm is None:
         return obs
-    clip = champion.get("obs_clip") or 5.0
+    clip = champion.get("obs_clip") or DEFAULT_OBS_CLIP  # load_champion always sets it
     return network_inputs(obs, np.asarray(norm["mean"]), np.asarray(norm["std"]), clip)
 
 
@@ -131,9 +124,9 @@ def gymnasium_returns(
     Returns:
         (episodes,) returns.
     """
-    import gymnasium
+    import gymnasium  # an optional dependency (the gymnasium extra), slow to import
 
-    from mbeann_jax.envs.quiet import mujoco_log_off, mujoco_warnings_to_log
+    from mbeann_jax.envs.quiet import mujoco_log_off, mujoco_warnings_to_log  # with gymnasium
 
     with mujoco_warnings_to_log(champion["task"]):  # HalfCheetah's settotalmass warning
         env = gymnasium.make(
@@ -192,9 +185,6 @@ def mjx_returns(
     Returns:
         (episodes,) returns (NaN for diverged episodes).
     """
-    from mbeann_jax.evaluation.interface import EvalBatch, get_evaluator
-    from mbeann_jax.problems import task_kind
-
     backend = "function" if task_kind(config.task) == "fitness" else "mjx"
     ev = get_evaluator(config.eval_spec(backend=backend)) if evaluator is None else evaluator
     genome = champion["genome"]
@@ -292,8 +282,6 @@ def replay_trial_champions(
         One ``{"run", "trial", "generation", "fitness", "gym_mean", "gym_std", "returns"}`` per
         trial that has a best-champion file, in run order, then trial order.
     """
-    from tqdm.auto import tqdm
-
     jobs = [(run, trial) for run in runs for trial in run.trials.tolist()]  # sorted, distinct
     out: list[dict[str, Any]] = []
     for run, trial in tqdm(jobs, desc=progress, unit="champion", disable=progress is None):

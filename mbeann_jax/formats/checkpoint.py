@@ -1,38 +1,9 @@
-"""Checkpoints of the whole run state with orbax-checkpoint.
+"""Checkpoints with orbax-checkpoint: atomic, digested, restored newest-intact-first.
 
-A checkpoint is one orbax step directory (step = the next generation to evaluate) with two
-items:
-
-* ``arrays``: a nested dict of numpy arrays (``StandardSave``): per trial the population's
-  genomes packed as flat concatenated arrays with per-genome counts (:func:`pack_genomes`),
-  the normalizer sums, and the last fitness;
-* ``meta``: JSON (``JsonSave``): format version, the resolved configuration, seeds, the
-  generation, the numpy ``bit_generator.state`` of every trial (big integers as strings), the
-  best-ever champions, the history rows, and a SHA-256 digest.
-
-Format versions: 2 (what this release writes) digests every array and the metadata itself
-(its canonical JSON, every key but ``digest``), so a changed setting, generator state or
-history row in ``meta`` is detected like a changed array; 1 digested the arrays only and is
-still read (its metadata is then checked only by the readers' own consistency checks).
-
-orbax writes a step into a temporary directory and renames it when complete, so a crash never
-leaves a half-written checkpoint that looks valid. On restore, a missing item, an unreadable
-file or a digest mismatch raises :class:`CheckpointDamaged` (a :class:`CheckpointError`; never
-a silent restart). :func:`restore_intact` restores the newest checkpoint that is intact,
-passing over damaged newer ones with a :class:`CheckpointWarning` that names them, and moving
-them out of the way (``<checkpoints>.damaged/<step>``) so that the run can save those steps
-again.
-
-Generators are rebuilt from a fixed table of numpy bit generators (:data:`BIT_GENERATORS`),
-never by looking up a name read from the file.
-
-orbax refuses zero-size arrays, so those are left out of ``arrays`` and listed (dtype and
-shape) in ``meta["empty"]``.
-
-A restore that fails on a damaged file leaves reads of the other files in flight, which end
-after orbax has closed their event loop; the ``RuntimeError: Event loop is closed`` that each
-then raises, which Python would print as a traceback, is logged at DEBUG level instead
-(:func:`quiet_closed_loop_callbacks`).
+A checkpoint is one orbax step directory (step = the next generation to evaluate) with an
+``arrays`` item (nested numpy arrays) and a ``meta`` item (JSON, with a SHA-256 digest of
+both); genomes are packed as flat arrays (:func:`pack_genomes`), generators as their bit
+generator's state. Format and recovery rules: ``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations
@@ -43,6 +14,7 @@ import logging
 import os
 import shutil
 import sys
+import traceback
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -50,8 +22,16 @@ from typing import Any
 
 import numpy as np
 
-from mbeann_jax.formats.files import FileWarning
-from mbeann_jax.genomes.genome import Genome
+from mbeann_jax.formats.checkpoint_items import (  # noqa: F401  (part of this module's API)
+    BIT_GENERATORS,
+    CheckpointDamaged,
+    CheckpointError,
+    CheckpointWarning,
+    pack_genomes,
+    rng_from_json,
+    rng_state_to_json,
+    unpack_genomes,
+)
 
 LOGGER = logging.getLogger("mbeann_jax.formats")
 
@@ -61,207 +41,6 @@ VERSION = 2
 
 READABLE_VERSIONS = (1, 2)
 """The format versions this release reads (1: the digest covers the arrays only)."""
-
-BIT_GENERATORS: dict[str, type[np.random.BitGenerator]] = {
-    "PCG64": np.random.PCG64,
-    "PCG64DXSM": np.random.PCG64DXSM,
-    "MT19937": np.random.MT19937,
-    "Philox": np.random.Philox,
-    "SFC64": np.random.SFC64,
-}
-"""The numpy bit generators a checkpoint may name (``default_rng`` uses PCG64)."""
-
-_NODE_FIELDS = ("node_id", "node_role", "node_operon", "node_bias")
-_LINK_FIELDS = ("link_id", "link_src", "link_dst", "link_weight", "link_operon")
-_NODE_DTYPES = (np.int64, np.int8, np.int32, np.float64)
-_LINK_DTYPES = (np.int64, np.int64, np.int64, np.float64, np.int32)
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, damaged, or belongs to another configuration."""
-
-
-class CheckpointDamaged(CheckpointError):
-    """A checkpoint that cannot be read back as it was written (unreadable files, a digest
-    mismatch, missing or inconsistent entries): an older checkpoint may still be intact."""
-
-
-class CheckpointWarning(FileWarning):
-    """A resume passed over a damaged checkpoint (the command line prints it as a warning)."""
-
-
-# ---------------------------------------------------------------------- genome packing
-
-
-def pack_genomes(genomes: Sequence[Genome]) -> dict[str, np.ndarray]:
-    """Flatten genomes into concatenated arrays plus per-genome sizes and scalars.
-
-    Args:
-        genomes: the genomes (any sizes).
-
-    Returns:
-        A dict: ``n_nodes``, ``n_links`` (G,) int64; the node and link fields concatenated;
-        ``scalars`` (G, 5) int64 (n_inputs, n_outputs, next_node_id, next_link_id,
-        next_operon_id); ``step_size`` (G,) float64.
-    """
-    genomes = list(genomes)
-    out: dict[str, np.ndarray] = {
-        "n_nodes": np.array([g.n_nodes for g in genomes], np.int64),
-        "n_links": np.array([g.n_links for g in genomes], np.int64),
-        "scalars": np.array(
-            [
-                [g.n_inputs, g.n_outputs, g.next_node_id, g.next_link_id, g.next_operon_id]
-                for g in genomes
-            ],
-            np.int64,
-        ).reshape(len(genomes), 5),
-        "step_size": np.array([g.step_size for g in genomes], np.float64),
-    }
-    for name, dt in zip(_NODE_FIELDS + _LINK_FIELDS, _NODE_DTYPES + _LINK_DTYPES, strict=True):
-        parts = [getattr(g, name) for g in genomes]
-        out[name] = np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)
-    return out
-
-
-def unpack_genomes(arrays: dict[str, np.ndarray], validate: bool = True) -> list[Genome]:
-    """Inverse of :func:`pack_genomes`.
-
-    Args:
-        arrays: the packed arrays.
-        validate: run ``Genome.validate`` on each genome.
-
-    Returns:
-        The genomes.
-
-    Raises:
-        CheckpointError: if the arrays are inconsistent.
-    """
-    try:
-        n_nodes = np.asarray(arrays["n_nodes"], np.int64)
-        n_links = np.asarray(arrays["n_links"], np.int64)
-        scalars = np.asarray(arrays["scalars"], np.int64).reshape(-1, 5)
-        step = np.asarray(arrays["step_size"], np.float64)
-        fields = {
-            name: np.asarray(arrays[name], dt)
-            for name, dt in zip(
-                _NODE_FIELDS + _LINK_FIELDS, _NODE_DTYPES + _LINK_DTYPES, strict=True
-            )
-        }
-    except KeyError as e:
-        raise CheckpointDamaged(f"packed genomes lack the array {e.args[0]!r}") from None
-    g_count = n_nodes.shape[0]
-    if not (n_links.shape[0] == scalars.shape[0] == step.shape[0] == g_count):
-        raise CheckpointDamaged("packed genome arrays have inconsistent genome counts")
-    for name in _NODE_FIELDS:
-        if fields[name].shape[0] != int(n_nodes.sum()):
-            raise CheckpointDamaged(
-                f"packed {name} has {fields[name].shape[0]} entries, expected {int(n_nodes.sum())}"
-            )
-    for name in _LINK_FIELDS:
-        if fields[name].shape[0] != int(n_links.sum()):
-            raise CheckpointDamaged(
-                f"packed {name} has {fields[name].shape[0]} entries, expected {int(n_links.sum())}"
-            )
-    node_off = np.concatenate([[0], np.cumsum(n_nodes)])
-    link_off = np.concatenate([[0], np.cumsum(n_links)])
-    out = []
-    for i in range(g_count):
-        ns, ne = node_off[i], node_off[i + 1]
-        ls, le = link_off[i], link_off[i + 1]
-        s = scalars[i]
-        g = Genome(
-            n_inputs=int(s[0]),
-            n_outputs=int(s[1]),
-            **{name: fields[name][ns:ne].copy() for name in _NODE_FIELDS},
-            **{name: fields[name][ls:le].copy() for name in _LINK_FIELDS},
-            next_node_id=int(s[2]),
-            next_link_id=int(s[3]),
-            next_operon_id=int(s[4]),
-            step_size=float(step[i]),
-        )
-        if validate:
-            try:
-                g.validate()
-            except ValueError as e:
-                raise CheckpointDamaged(f"genome {i} in the checkpoint is invalid: {e}") from None
-        out.append(g)
-    return out
-
-
-# ---------------------------------------------------------------------- RNG state
-
-
-def rng_state_to_json(rng: np.random.Generator) -> dict[str, Any]:
-    """A numpy Generator's ``bit_generator.state`` with integers as strings (JSON-safe).
-
-    Args:
-        rng: the generator.
-
-    Returns:
-        The state dict.
-    """
-    return _ints_to_str(rng.bit_generator.state)
-
-
-def rng_from_json(state: dict[str, Any]) -> np.random.Generator:
-    """Rebuild a Generator from :func:`rng_state_to_json` output.
-
-    The bit generator is one of :data:`BIT_GENERATORS`, chosen by the name in ``state``; any
-    other name is an error (a name read from a file is never looked up in a module).
-
-    Args:
-        state: the state dict.
-
-    Returns:
-        A generator in exactly that state.
-
-    Raises:
-        CheckpointDamaged: for a name outside the table, or a state its bit generator rejects.
-    """
-    if not isinstance(state, dict):
-        raise CheckpointDamaged(f"a generator state in the checkpoint is a {type(state).__name__}")
-    try:
-        state = _str_to_ints(state)
-    except (TypeError, ValueError) as e:
-        raise CheckpointDamaged(f"a generator state in the checkpoint is damaged: {e}") from None
-    name = state.get("bit_generator")
-    bit_gen_cls = BIT_GENERATORS.get(name) if isinstance(name, str) else None
-    if bit_gen_cls is None:
-        raise CheckpointDamaged(
-            f"unknown numpy bit generator {name!r} in the checkpoint (known: "
-            f"{', '.join(BIT_GENERATORS)})"
-        )
-    bg = bit_gen_cls()
-    try:
-        bg.state = state
-    except (TypeError, ValueError, KeyError, OverflowError) as e:
-        raise CheckpointDamaged(
-            f"the {name} generator state in the checkpoint is damaged: {type(e).__name__}: {e}"
-        ) from None
-    return np.random.Generator(bg)
-
-
-def _ints_to_str(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _ints_to_str(v) for k, v in x.items()}
-    if isinstance(x, bool):
-        return x
-    if isinstance(x, int | np.integer):
-        return {"__int__": str(int(x))}
-    if isinstance(x, np.ndarray):
-        return {"__array__": x.tolist(), "dtype": str(x.dtype)}
-    return x
-
-
-def _str_to_ints(x: Any) -> Any:
-    if isinstance(x, dict):
-        if set(x) == {"__int__"}:
-            return int(x["__int__"])
-        if set(x) == {"__array__", "dtype"}:
-            return np.asarray(x["__array__"], dtype=x["dtype"])
-        return {k: _str_to_ints(v) for k, v in x.items()}
-    return x
-
 
 # ---------------------------------------------------------------------- save / restore
 
@@ -317,7 +96,7 @@ def _canonical_json(value: Any) -> str:
 
 
 def _manager(directory: str | os.PathLike[str], keep: int | None = None, create: bool = False):
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # slow to import: readers of run directories never need it
 
     options = ocp.CheckpointManagerOptions(
         max_to_keep=keep, create=create, enable_async_checkpointing=False
@@ -344,7 +123,7 @@ def save_checkpoint(
             ``empty`` are added).
         keep: number of checkpoints to keep.
     """
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # as in _manager
 
     flat = _flatten(arrays)
     empty = {p: [a.dtype.str, list(a.shape)] for p, a in flat.items() if a.size == 0}
@@ -401,8 +180,6 @@ def latest_step(directory: str | os.PathLike[str]) -> int | None:
 
 def _closed_loop_callback(unraisable: Any) -> bool:
     """Whether an unraisable error is a read's call into an event loop that has closed."""
-    import traceback
-
     error = unraisable.exc_value
     if unraisable.object is not None or not isinstance(error, RuntimeError):
         return False
@@ -455,7 +232,7 @@ def restore_checkpoint(
         CheckpointDamaged: if it cannot be read, is of an unknown format or version, or its
             digest does not match its arrays and (format 2) its metadata.
     """
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # as in _manager
 
     if not Path(directory).is_dir():
         raise CheckpointError(f"no checkpoint directory {directory}")

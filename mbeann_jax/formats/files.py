@@ -1,21 +1,9 @@
-"""Reading the project's files with errors that name the file and what is wrong with it.
+"""Reading and writing the project's files with errors that name the file and what is wrong.
 
-Everything a run directory holds is read through these helpers, so that a damaged, truncated
-or foreign file gives one line naming it (``mbeann-jax: error: runs/x/config.json is not valid
-JSON (line 1 column 7: ...)``) instead of a bare parser message or a traceback:
-
-* :func:`read_json` parses a JSON file and checks its top level;
-* :func:`read_csv` reads a CSV file and drops a last row cut off mid-write (a kill while
-  ``history.csv`` was being appended leaves one), with a :class:`FileWarning` saying so;
-* :func:`run_config` reads ``config.json`` of a run directory into its ``Config``;
-* :func:`check_output_dir` refuses to write a new run into a file, or into a non-empty folder
-  that holds no run;
-* :func:`holds_no_generation` tells a run directory that never completed a generation (a run
-  that failed before its first one), which a new run may replace, from one that did.
-
-:class:`FileError` (a ``ValueError``, so the command line reports it with exit status 2)
-carries the path; :class:`NoChampionError` tells "no champion file yet" apart from "a champion
-file that cannot be read", which must never be passed over silently.
+:func:`read_json` and :func:`read_csv` (which drops a last row cut off mid-write, with a
+:class:`FileWarning`), :func:`write_json` (atomic; finite numbers only, NaN and infinities as
+``null``), :func:`check_output_dir`, :func:`holds_no_generation` and :func:`run_record`;
+:class:`FileError` (a ``ValueError``) carries the path.
 """
 
 from __future__ import annotations
@@ -23,13 +11,15 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import warnings
 from pathlib import Path
 from typing import Any
 
 OPENAI_ES_FORMAT = "mbeann_jax.openai_es_run"
-"""``config.json``'s ``format`` of an OpenAI-ES baseline run (see ``mbeann_jax.runs.es_run``)."""
+"""``config.json``'s ``format`` of an OpenAI-ES run of 0.1.0 (``mbeann_jax.runs.run_dir``
+reads it)."""
 
 _LEFTOVER_DIRS = ("champions", "checkpoints")
 """Folders a run creates before it writes ``config.json``; empty, they are what a kill at the
@@ -101,6 +91,31 @@ def read_json(path: str | os.PathLike[str], what: str, expect: type | None = dic
             f"{_json_kind(expect())}",
         )
     return data
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, infinities) replaced by None, numpy scalars
+    and arrays as Python numbers and lists: what :func:`write_json` writes."""
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, str):  # numpy scalars and arrays
+        return finite_json(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: str | os.PathLike[str], data: Any) -> None:
+    """Write ``data`` to ``path`` atomically (a temporary file, then a rename): an interrupt
+    leaves the previous file whole. Non-finite numbers are written as ``null``
+    (:func:`finite_json`), so every file is strict JSON."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(finite_json(data), f, indent=1, allow_nan=False)
+    os.replace(tmp, path)
 
 
 def _json_kind(value: Any) -> str:

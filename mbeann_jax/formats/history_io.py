@@ -1,16 +1,8 @@
-"""Read run directories: ``config.json``, ``history.csv`` and champion files.
+"""Read run directories for figures and statistics: ``history.csv`` and ``config.json``.
 
-A run directory is written by ``mbeann_jax.run(..., out=DIR)`` (layout in
-``docs/architecture.md``). ``history.csv`` has one row per generation and trial with the columns
-:data:`HISTORY_COLUMNS`; this module loads it into a dict of numpy arrays (no pandas) and offers
-the per-generation views the figures need: a ``(trials, generations)`` matrix of one column, and
-the final best fitness of every trial.
-
-Example:
-    >>> run = load_run("runs/halfcheetah/split-mbeann")        # doctest: +SKIP
-    >>> gens, best = run.matrix("best")                       # doctest: +SKIP
-    >>> run.final_best()                                      # doctest: +SKIP
-    array([1834.2, 1702.9])
+:data:`HISTORY_COLUMNS` are the columns of every run's ``history.csv``; :func:`read_history`
+loads one into numpy arrays (no pandas) and :func:`load_run` a run directory into a
+:class:`RunData` with its per-generation views (:meth:`RunData.matrix`, :meth:`RunData.final_best`).
 """
 
 from __future__ import annotations
@@ -24,7 +16,10 @@ from typing import Any
 
 import numpy as np
 
-HISTORY_COLUMNS: tuple[str, ...] = (
+from mbeann_jax.formats.champion import load_champion  # noqa: F401  (the one champion reader)
+from mbeann_jax.formats.files import FileError, read_csv, read_json
+
+DOCUMENTED_COLUMNS: tuple[str, ...] = (
     "generation",
     "trial",
     "seed",
@@ -55,6 +50,17 @@ to the call's executed steps (the rule: ``docs/formats.md``, "history.csv: env s
 and executed"; :meth:`mbeann_jax.evaluation.interface.EvalResult.executed_by_episode`). A
 history written before the column existed has it empty (NaN when read) on those rows."""
 
+HISTORY_COLUMNS: tuple[str, ...] = (
+    *DOCUMENTED_COLUMNS,
+    "n_diverged",
+    "best_ever",
+    "capacity",
+    "compiles",
+)
+"""The columns of every run's ``history.csv``, in order: the documented ones, then
+``n_diverged``, ``best_ever``, ``capacity`` and ``compiles``; an algorithm may add its own
+after them (OpenAI-ES: ``center``, ``env_steps_total``)."""
+
 REQUIRED_COLUMNS: tuple[str, ...] = ("generation", "trial", "best")
 """Columns the figures and statistics cannot do without."""
 
@@ -82,8 +88,6 @@ def read_history(path: str | os.PathLike[str]) -> History:
             column); a ValueError too.
         FileNotFoundError: if the file does not exist.
     """
-    from mbeann_jax.formats.files import read_csv
-
     path = Path(path)
     header, rows = read_csv(path)  # a last row cut off mid-write is dropped, with a warning
     if not header:
@@ -110,8 +114,6 @@ def _cell(path: Path, row: int, name: str, cell: str) -> int | float:
     try:
         return int(float(cell)) if whole else float(cell)
     except (ValueError, OverflowError):
-        from mbeann_jax.formats.files import FileError
-
         kind = "an integer" if whole else "a number"
         raise FileError(
             path, f"row {row} (after the header), column {name!r}: {cell!r} is not {kind}"
@@ -375,8 +377,6 @@ def load_config(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
     Returns:
         The configuration dict.
     """
-    from mbeann_jax.formats.files import read_json
-
     p = Path(run_dir) / "config.json"
     if not p.exists():
         return {}
@@ -411,34 +411,3 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunData:
         algorithm=str(algorithm) if algorithm is not None else path.name,
         history=read_history(hist_path),
     )
-
-
-def load_champion(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Load a champion JSON file; its ``"genome"`` entry becomes a ``Genome``.
-
-    Args:
-        path: the champion file (format in ``docs/architecture.md``).
-
-    Returns:
-        The champion dict: ``task``, ``algorithm``, ``trial``, ``generation``, ``fitness``,
-        ``genome`` (a validated ``Genome``) and ``normalizer`` (dict of numpy arrays or None).
-    """
-    from mbeann_jax.formats.files import FileError, read_json
-    from mbeann_jax.genomes.genome import Genome
-
-    data = read_json(path, "a champion file (a JSON object)")
-    if "genome" not in data:
-        raise FileError(path, "is not a champion file (no 'genome' entry)")
-    try:  # a damaged file names itself: never a bare KeyError, TypeError or OverflowError
-        data["genome"] = Genome.from_json(data["genome"])
-        norm = data.get("normalizer")
-        if norm is not None:
-            data["normalizer"] = {
-                "mean": np.asarray(norm["mean"], np.float64),
-                "std": np.asarray(norm["std"], np.float64),
-                "count": float(norm.get("count", 0.0)),
-            }
-    except (ValueError, TypeError, KeyError, OverflowError, AttributeError) as e:
-        what = f"missing entry {e}" if isinstance(e, KeyError) else str(e)
-        raise FileError(path, f"is a damaged champion file: {what}") from None
-    return data

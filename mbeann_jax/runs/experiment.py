@@ -1,57 +1,10 @@
 """``experiment(task, algorithms, trials, out, **overrides)``: the paper's comparison, resumable.
 
-Each algorithm runs ``trials`` independent trials at the paper's settings
-(``mbeann_jax.settings.presets.for_task``: population, generations, step size, mutation
-probabilities, tournament size population / 10; a task of your own gets the generic ones),
-with any override applied to every algorithm, into its own run directory ``out/<algorithm>/``
-(``mbeann_jax.run(config, trials, seed, out=...)``). All algorithms share the seed, so trial k
-of every algorithm has seed ``seed + k``.
-
-An experiment can span several calls (a job killed by a time limit, or ``stop_after``): calling
-``experiment`` again with the same arguments inspects each run directory and
-
-* skips an algorithm whose run is complete (every trial has every generation in
-  ``history.csv``);
-* resumes a partial run from its newest intact checkpoint (``mbeann_jax.run(...,
-  resume=True)``; a damaged newer one is passed over with a warning), or starts it again,
-  with a warning, when it was stopped before its first checkpoint;
-* starts an algorithm that has no run directory yet;
-* refuses (``ValueError``) a run directory whose ``config.json`` describes another
-  configuration, trial count or seed, naming the settings that differ.
-
-The MBEANN algorithms advance in lockstep (``batch_algorithms=True``, one loop of
-:mod:`mbeann_jax.runs.driver` as :func:`mbeann_jax.runs.evolution.run_together`): each generation,
-the algorithms that share a batch (with the paper's presets all four: MBEANN's episodes go
-unclipped, the others' clipped, each episode with its own clip) are evaluated in one device
-batch. Every run draws exactly
-the random numbers it draws alone, and its results are bitwise those it has alone on the native
-backend and the toy task; with MJX on the MuJoCo tasks they agree only to float32 rounding,
-which the dynamics amplify (:mod:`mbeann_jax.evaluation.mjx`). The device batches are larger,
-which is what a GPU needs.
-
-``out/experiment.json`` records the request and each algorithm's status; a call reads it back
-first, and a damaged one, or one of another task, is an error naming it. The figures and tests
-are left to :func:`mbeann_jax.analysis.report.report` (``report(out, out / "report")``).
-
-The name ``"openai-es"`` adds the fixed-topology OpenAI-ES baseline
-(:mod:`mbeann_jax.algorithms.openai_es`), run last with the IN-MBEANN preset's task settings
-and, where the experiment has a SPLIT-MBEANN run, the same env-step budget per trial (its
-mean), or the budget ``es_env_steps`` names. The latter lets the baseline run as an experiment
-of its own, for example once for all the trials of several experiments, in one larger device
-batch: on HalfCheetah-v5 SPLIT-MBEANN's budget is exactly ``generations x population x 1000``.
-A partial OpenAI-ES run resumes from its latest checkpoint (or starts again if it has none
-yet). Without ``es_env_steps``, while any MBEANN run of the experiment is unfinished, the
-baseline waits (action ``"waiting"``); it starts in the call that finds (or makes) the MBEANN
-runs complete, with what is left of that call's ``time_limit``. With ``es_env_steps`` it runs
-beside the MBEANN runs instead, asked with them every generation by the one loop
-(:mod:`mbeann_jax.runs.driver`), its episodes in their device batch, and ``es_trials`` /
-``es_seed`` may give it other trials than theirs. No threads: every run advances in one loop
-under one clock.
-
-Example:
-    >>> res = experiment("HalfCheetah-v5", ["mbeann", "split-mbeann"], trials=30,
-    ...                  out="runs/halfcheetah")                      # doctest: +SKIP
-    >>> report(res.out, res.out / "report")                            # doctest: +SKIP
+Every algorithm runs ``trials`` trials of its preset (``presets.for_task``, the overrides
+applied) into ``out/<algorithm>/``, the MBEANN variants in one device batch; calling it again
+skips complete runs, resumes partial ones and starts the rest. ``"openai-es"`` adds the
+baseline at SPLIT-MBEANN's env-step budget (or ``es_env_steps``). Behaviour in detail:
+``docs/architecture.md`` ("Module notes").
 """
 
 from __future__ import annotations
@@ -61,17 +14,31 @@ import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from mbeann_jax.runs.driver import Callback
+from mbeann_jax.algorithms.algorithm import check_trials_seed
+from mbeann_jax.formats import checkpoint as ckpt
+from mbeann_jax.formats.files import FileError, holds_no_generation, read_json
+from mbeann_jax.formats.history_io import run_difference
+from mbeann_jax.runs.algorithm_run import ES_NAME
+from mbeann_jax.runs.deadline import Deadline
+from mbeann_jax.runs.driver import Callback, advance, check_callback
+from mbeann_jax.runs.evolution import ResumePoint, RunRequest, open_runs
+from mbeann_jax.runs.run_dir import (
+    STATUS_COMPLETE,
+    STATUS_NEW,
+    STATUS_PARTIAL,
+    RunSpec,
+    env_steps_of_run,
+    saved_identity,
+)
+from mbeann_jax.runs.run_dir import run_status as run_dir_status
+from mbeann_jax.settings import es_config, presets
+from mbeann_jax.settings.config import ALGORITHMS
 
-STATUS_NEW = "new"
-STATUS_PARTIAL = "partial"
-STATUS_COMPLETE = "complete"
-ES_NAME = "openai-es"
+__all__ = ["STATUS_COMPLETE", "STATUS_NEW", "STATUS_PARTIAL", "experiment", "run_status"]
 
 
 @dataclasses.dataclass
@@ -117,8 +84,6 @@ def parse_algorithms(algorithms: str | Sequence[str] | None) -> list[str]:
     Raises:
         ValueError: for an unknown or repeated name, or an empty list.
     """
-    from mbeann_jax.settings.config import ALGORITHMS
-
     known = (*ALGORITHMS, ES_NAME)
     if algorithms is None:
         return list(ALGORITHMS)
@@ -155,45 +120,30 @@ def run_status(run_dir: str | os.PathLike[str], config: Any, trials: int, seed: 
         ValueError: if the directory holds a run of another configuration, trials or seed
             that completed a generation.
     """
-    from mbeann_jax.formats.files import holds_no_generation
-    from mbeann_jax.formats.history_io import (
-        check_same_run,
-        load_config,
-        read_history,
-        run_difference,
-    )
-
     path = Path(run_dir)
-    if holds_no_generation(path):
-        return STATUS_NEW
-    saved = load_config(path)
-    if not saved:
-        return STATUS_NEW
     config = config.resolved()  # the physics a run records
-    wanted = {"config": config.to_json(), "trials": int(trials), "seed": int(seed)}
-    stored = type(config).normalized_json(saved.get("config"), config.to_json())
-    saved = dict(saved, config=stored)
-    longer = dict(saved, config={**stored, "generations": config.generations})
-    if (
-        isinstance(stored, dict)
-        and stored != wanted["config"]
-        and not run_difference(longer, wanted)
-    ):
-        raise ValueError(
-            f"{path} holds this experiment's run with {stored.get('generations')} generations, "
-            f"not {config.generations}: an experiment's generation count cannot change (its "
-            "OpenAI-ES baseline's budget is SPLIT-MBEANN's whole run); extend one run with "
-            f"`mbeann-jax resume {path} --generations {config.generations}`, or run the longer "
-            "experiment into another directory"
+    spec = RunSpec(config, int(trials), int(seed))
+    if not holds_no_generation(path) and (path / "config.json").exists():
+        stored = saved_identity(path, spec)["config"]
+        wanted = spec.identity()
+        longer = (
+            dict(saved_identity(path, spec), config={**stored, "generations": config.generations})
+            if isinstance(stored, dict)
+            else {}
         )
-    check_same_run(path, saved, wanted)
-    hist_path = path / "history.csv"
-    if not hist_path.exists():
-        return STATUS_PARTIAL
-    h = read_history(hist_path)
-    done = set(zip(h["trial"].tolist(), h["generation"].tolist(), strict=True))
-    need = {(k, g) for k in range(trials) for g in range(config.generations)}
-    return STATUS_COMPLETE if need <= done else STATUS_PARTIAL
+        if (
+            isinstance(stored, dict)
+            and stored != wanted["config"]
+            and not run_difference(longer, wanted)
+        ):
+            raise ValueError(
+                f"{path} holds this experiment's run with {stored.get('generations')} "
+                f"generations, not {config.generations}: an experiment's generation count "
+                "cannot change (its OpenAI-ES baseline's budget is SPLIT-MBEANN's whole run); "
+                f"extend one run with `mbeann-jax resume {path} --generations "
+                f"{config.generations}`, or run the longer experiment into another directory"
+            )
+    return run_dir_status(path, spec)
 
 
 def experiment(
@@ -265,27 +215,52 @@ def experiment(
             run (see :func:`run_status`).
         TypeError: a ``callback`` that is not callable.
     """
-    from mbeann_jax import presets
-    from mbeann_jax.runs import es_run
-    from mbeann_jax.runs.deadline import Deadline
-    from mbeann_jax.runs.driver import advance, check_callback
-    from mbeann_jax.runs.evolution import ResumePoint, RunRequest, open_runs
-    from mbeann_jax.settings import es_config
-
     check_callback(callback)
     names = parse_algorithms(algorithms)
     # The ES baseline runs after the MBEANN algorithms so it can take their env-step budget.
     names = [a for a in names if a != ES_NAME] + [a for a in names if a == ES_NAME]
-    if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
-        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    check_trials_seed(trials, seed)
     if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
         raise ValueError(f"stop_after must be an integer >= 1 or None, got {stop_after!r}")
-    es_options = (
+    _check_es_options(names, es_env_steps, es_trials, es_seed)
+    trials, seed = int(trials), int(seed)
+    es = (
+        trials if es_trials is None else int(es_trials),
+        seed if es_seed is None else int(es_seed),
+        None if es_env_steps is None else int(es_env_steps),
+    )
+    configs: dict[str, Any] = {
+        a: presets.for_task(task, a, **overrides) for a in names if a != ES_NAME
+    }
+    if ES_NAME in names:
+        in_mbeann = presets.for_task(task, "in-mbeann", **overrides)
+        configs[ES_NAME] = es_config.from_mbeann_config(in_mbeann)
+    root = Path(out)
+    _check_record(root, task)
+    root.mkdir(parents=True, exist_ok=True)
+    limits = dict(progress=progress, stop_after=stop_after, callback=callback)
+    job = _Experiment(task, root, configs, trials, seed, es, Deadline(time_limit), limits)
+    job.write_record(names, {k: v for k, v in overrides.items() if v is not None})
+    stopped = job.run_mbeann(batch_algorithms)
+    job.run_baseline(stopped)
+    return ExperimentResult(
+        out=root,
+        task=task,
+        trials=trials,
+        seed=seed,
+        run_dirs={a: root / a for a in names},
+        actions=job.actions,
+        status=job.statuses,
+    )
+
+
+def _check_es_options(names: list[str], es_env_steps: Any, es_trials: Any, es_seed: Any) -> None:
+    """Refuse a bad ``es_env_steps`` / ``es_trials`` / ``es_seed``, or one without the baseline."""
+    for name, value, minimum in (
         ("es_env_steps", es_env_steps, 1),
         ("es_trials", es_trials, 1),
         ("es_seed", es_seed, 0),
-    )
-    for name, value, minimum in es_options:
+    ):
         if value is None:
             continue
         integer = isinstance(value, int | np.integer) and not isinstance(value, bool)
@@ -293,139 +268,139 @@ def experiment(
             raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
         if name != "es_env_steps" and es_env_steps is None:
             raise ValueError(f"{name} needs es_env_steps (the baseline's budget given outright)")
-    if es_env_steps is not None:
-        if ES_NAME not in names:
-            raise ValueError(
-                f"es_env_steps is the {ES_NAME} baseline's budget, but the algorithms "
-                f"({', '.join(names)}) do not include {ES_NAME}"
-            )
-        es_env_steps = int(es_env_steps)
-    trials, seed = int(trials), int(seed)
-    es_trials = trials if es_trials is None else int(es_trials)
-    es_seed = seed if es_seed is None else int(es_seed)
-    mbeann_names = [a for a in names if a != ES_NAME]
-    configs: dict[str, Any] = {a: presets.for_task(task, a, **overrides) for a in mbeann_names}
-    root = Path(out)
-    if ES_NAME in names:
-        configs[ES_NAME] = es_config.from_mbeann_config(
-            presets.for_task(task, "in-mbeann", **overrides)
+    if es_env_steps is not None and ES_NAME not in names:
+        raise ValueError(
+            f"es_env_steps is the {ES_NAME} baseline's budget, but the algorithms "
+            f"({', '.join(names)}) do not include {ES_NAME}"
         )
-    _check_record(root, task)
-    root.mkdir(parents=True, exist_ok=True)
 
-    def es_budget() -> int | None:
-        if es_env_steps is not None:
-            return es_env_steps
-        split = root / "split-mbeann"
-        if (split / "history.csv").exists():
-            return es_run.env_steps_of_run(split, "mean")
-        return None
 
-    def status_of(a: str) -> str:
+_AGAIN = ResumePoint(restart_without_checkpoint=True)
+"""How an experiment resumes a partial run: from its newest intact checkpoint, or, stopped
+before its first checkpoint, from generation 0 with a warning (running the command again is
+how it goes on)."""
+
+
+class _Experiment:
+    """One call of :func:`experiment`: its runs' statuses, its record and what it did."""
+
+    def __init__(
+        self,
+        task: str,
+        root: Path,
+        configs: dict[str, Any],
+        trials: int,
+        seed: int,
+        es: tuple[int, int, int | None],
+        clock: Deadline,
+        limits: dict[str, Any],
+    ) -> None:
+        self.task, self.root, self.configs = task, root, configs
+        self.trials, self.seed = trials, seed
+        self.es_trials, self.es_seed, self.es_env_steps = es
+        self.clock, self.limits = clock, dict(limits, clock=clock)
+        self.mbeann = [a for a in configs if a != ES_NAME]
+        self.statuses = {a: self.status_of(a) for a in configs}
+        self.actions = {a: "skipped" for a, s in self.statuses.items() if s == STATUS_COMPLETE}
+        self.record: dict[str, Any] = {}
+
+    def es_budget(self) -> int | None:
+        """The baseline's budget: the one given, else SPLIT-MBEANN's mean (once it ran)."""
+        if self.es_env_steps is not None:
+            return self.es_env_steps
+        split = self.root / "split-mbeann"
+        return env_steps_of_run(split, "mean") if (split / "history.csv").exists() else None
+
+    def status_of(self, a: str) -> str:
         if a == ES_NAME:
-            return es_run.run_status(root / a, configs[a], es_trials, es_seed, es_budget())
-        return run_status(root / a, configs[a], trials, seed)
+            spec = RunSpec(self.configs[a], self.es_trials, self.es_seed, self.es_budget())
+            return run_dir_status(self.root / a, spec)
+        return run_status(self.root / a, self.configs[a], self.trials, self.seed)
 
-    statuses = {a: status_of(a) for a in names}
+    def write_record(self, names: list[str], overrides: dict[str, Any]) -> None:
+        """Write ``experiment.json``: the request and each algorithm's status."""
+        self.record = {
+            "format": "mbeann_jax.experiment",
+            "task": self.task,
+            "algorithms": names,
+            "trials": self.trials,
+            "seed": self.seed,
+            "overrides": overrides,
+            **({"es_env_steps": self.es_env_steps} if self.es_env_steps is not None else {}),
+            **({"es_trials": self.es_trials} if self.es_trials != self.trials else {}),
+            **({"es_seed": self.es_seed} if self.es_seed != self.seed else {}),
+            "status": dict(self.statuses),
+        }
+        _write_record(self.root, self.record)
 
-    record: dict[str, Any] = {
-        "format": "mbeann_jax.experiment",
-        "task": task,
-        "algorithms": names,
-        "trials": trials,
-        "seed": seed,
-        "overrides": {k: v for k, v in overrides.items() if v is not None},
-        **({"es_env_steps": es_env_steps} if es_env_steps is not None else {}),
-        **({"es_trials": es_trials} if es_trials != trials else {}),
-        **({"es_seed": es_seed} if es_seed != seed else {}),
-        "status": dict(statuses),
-    }
-    _write_record(root, record)
-    actions: dict[str, str] = {}
+    def update(self, a: str, action: str) -> None:
+        """Record what was done to ``a`` and its status now."""
+        self.actions[a] = action
+        self.statuses[a] = self.status_of(a)
+        self.record["status"] = dict(self.statuses)
+        _write_record(self.root, self.record)
 
-    def update(a: str, action: str) -> None:
-        actions[a] = action
-        statuses[a] = status_of(a)
-        record["status"] = dict(statuses)
-        _write_record(root, record)
+    def request(self, a: str) -> RunRequest:
+        """The run of algorithm ``a``, resuming it where it is partial."""
+        resume = _AGAIN if self.statuses[a] == STATUS_PARTIAL else False
+        if a == ES_NAME:
+            args = (self.es_trials, self.es_seed, self.root / a, resume, self.es_budget())
+            return RunRequest(self.configs[a], *args)
+        return RunRequest(self.configs[a], self.trials, self.seed, self.root / a, resume)
 
-    pending = [a for a in mbeann_names if statuses[a] != STATUS_COMPLETE]
-    actions.update({a: "skipped" for a in names if statuses[a] == STATUS_COMPLETE})
-    # A partial run resumes from its newest intact checkpoint; one stopped before its first
-    # checkpoint starts again (with a warning): running the command again is how it goes on.
-    again = ResumePoint(restart_without_checkpoint=True)
-    requests = [
-        RunRequest(
-            configs[a], trials, seed, root / a, again if statuses[a] == STATUS_PARTIAL else False
-        )
-        for a in pending
-    ]
-    clock = Deadline(time_limit)
-    limits = dict(progress=progress, stop_after=stop_after, clock=clock, callback=callback)
-    stopped = False  # a callback asked to stop: this call starts nothing more
+    def baseline_action(self) -> str:
+        """What opening the baseline now does: ``"resumed"``, ``"rerun"`` or ``"ran"``."""
+        if self.statuses[ES_NAME] != STATUS_PARTIAL:
+            return "ran"
+        checkpoints = self.root / ES_NAME / "checkpoints"
+        return "resumed" if ckpt.latest_step(checkpoints) is not None else "rerun"
 
-    def open_es() -> tuple[Any, str]:
-        """The baseline's run, opened or resumed, and its action."""
-        resume_es = statuses[ES_NAME] == STATUS_PARTIAL
-        from_checkpoint = resume_es and es_run.latest_checkpoint(root / ES_NAME) is not None
-        baseline = es_run.open_run(
-            task,
-            configs[ES_NAME],
-            es_trials,
-            es_seed,
-            root / ES_NAME,
-            env_step_budget=es_budget(),
-            verbose=bool(progress),
-            resume=resume_es,
-            checkpoint_every=overrides.get("checkpoint_every"),
-            keep_checkpoints=overrides.get("keep_checkpoints"),
-        )
-        return baseline, "resumed" if from_checkpoint else ("rerun" if resume_es else "ran")
+    @property
+    def baseline_todo(self) -> bool:
+        return ES_NAME in self.statuses and self.statuses[ES_NAME] != STATUS_COMPLETE
 
-    es_todo = ES_NAME in names and statuses[ES_NAME] != STATUS_COMPLETE
-    baseline, es_action = None, None
-    try:
-        if batch_algorithms:
-            runs: list[Any] = list(open_runs(requests)) if requests else []
-            if es_todo and es_env_steps is not None:  # its budget known: it runs beside them
-                baseline, es_action = open_es()
-                runs.append(baseline)
-            if runs:
-                stopped = advance(runs, desc=f"{len(runs)} runs {task}", **limits) == "callback"
-            for a, r in zip(pending, requests, strict=True):
-                update(a, "resumed" if r.resume else "ran")
-        else:
-            for a, r in zip(pending, requests, strict=True):
-                if stopped or clock.out_of_time(quiet=True):
-                    # the time limit is spent, or a callback stopped the call: the next starts it
-                    actions[a] = "deferred"
+    def run_mbeann(self, batch: bool) -> bool:
+        """Advance the MBEANN runs (in lockstep with ``batch``, the baseline beside them when
+        its budget is given); whether a callback stopped the call."""
+        pending = [a for a in self.mbeann if self.statuses[a] != STATUS_COMPLETE]
+        requests = {a: self.request(a) for a in pending}
+        if not batch:
+            stopped = False
+            for a, r in requests.items():
+                if stopped or self.clock.out_of_time(quiet=True):
+                    self.actions[a] = "deferred"  # the time or a callback stopped the call
                     continue
-                why = advance(open_runs([r]), desc=f"{a} {task}", **limits)
+                why = advance(open_runs([r]), desc=f"{a} {self.task}", **self.limits)
                 stopped = why == "callback"
-                update(a, "resumed" if r.resume else "ran")
-        if es_todo and baseline is None:
-            if not all(statuses[a] == STATUS_COMPLETE for a in mbeann_names):
-                # Its env-step budget is SPLIT-MBEANN's whole run: wait until that run is done.
-                actions[ES_NAME] = "waiting"
-            elif stopped or clock.out_of_time(quiet=True):
-                actions[ES_NAME] = "deferred"  # the time limit is spent; the next call starts it
-            else:
-                baseline, es_action = open_es()
-                advance([baseline], what="OpenAI-ES ", **limits)
-    finally:
-        if baseline is not None:
-            baseline.finish()
-    if baseline is not None:
-        update(ES_NAME, es_action)
-    return ExperimentResult(
-        out=root,
-        task=task,
-        trials=trials,
-        seed=seed,
-        run_dirs={a: root / a for a in names},
-        actions=actions,
-        status=statuses,
-    )
+                self.update(a, "resumed" if r.resume else "ran")
+            return stopped
+        beside = self.baseline_todo and self.es_env_steps is not None
+        names = [*pending, ES_NAME] if beside else pending
+        if beside:
+            requests[ES_NAME], es_action = self.request(ES_NAME), self.baseline_action()
+        runs = open_runs(list(requests.values())) if requests else []
+        stopped = bool(runs) and (
+            advance(runs, desc=f"{len(runs)} runs {self.task}", **self.limits) == "callback"
+        )
+        for a in names:
+            self.update(
+                a, es_action if a == ES_NAME else ("resumed" if requests[a].resume else "ran")
+            )
+        return stopped
+
+    def run_baseline(self, stopped: bool) -> None:
+        """Run the baseline after the MBEANN runs, once they are complete (its budget is
+        SPLIT-MBEANN's whole run), with what the call's time leaves."""
+        if not self.baseline_todo or ES_NAME in self.actions:
+            return
+        if not all(self.statuses[a] == STATUS_COMPLETE for a in self.mbeann):
+            self.actions[ES_NAME] = "waiting"
+        elif stopped or self.clock.out_of_time(quiet=True):
+            self.actions[ES_NAME] = "deferred"  # the time limit is spent; the next call starts it
+        else:
+            action = self.baseline_action()
+            advance(open_runs([self.request(ES_NAME)]), what="OpenAI-ES ", **self.limits)
+            self.update(ES_NAME, action)
 
 
 def _check_record(root: Path, task: str) -> None:
@@ -433,8 +408,6 @@ def _check_record(root: Path, task: str) -> None:
     of another task, is an error naming it (never overwritten unread), unless none of the
     experiment's runs completed a generation (an experiment that failed before its first one
     is the new one's to replace)."""
-    from mbeann_jax.formats.files import FileError, holds_no_generation, read_json
-
     path = root / "experiment.json"
     if not path.exists():
         return
