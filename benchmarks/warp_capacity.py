@@ -1,7 +1,7 @@
 """Contact and constraint counts per world: the measurement behind the MuJoCo Warp capacities.
 
 MuJoCo Warp allocates fixed buffers per world, ``nconmax`` contacts and ``njmax`` constraint
-rows (``envs.mjx_env.WARP_CAPACITY``). C MuJoCo (float64, Gymnasium's model, the env's solver
+rows (``envs.warp_physics.WARP_CAPACITY``). C MuJoCo (float64, Gymnasium's model, the env's solver
 iterations) plays long episodes from Gymnasium's reset noise under several action families
 (uniform, held, bang-bang, sinusoids, beyond the control range, zero), falls not reset, and
 counts ``ncon`` and ``nefc`` after every physics step. ``chosen_capacity`` is twice the largest
@@ -98,7 +98,7 @@ def geometric_bound(task: str) -> dict[str, int]:
 
 
 def chosen_capacity(measured_ncon: int, measured_nefc: int, bound: dict[str, int]) -> tuple:
-    """The rule behind `envs.mjx_env.WARP_CAPACITY`: twice the measured maximum, capped at the
+    """The rule behind `envs.warp_physics.WARP_CAPACITY`: twice the measured maximum, capped at the
     geometric bound (and never below the broadphase's pair bound)."""
     nconmax = max(min(2 * measured_ncon, bound["contacts"]), bound["pairs"])
     njmax = min(2 * measured_nefc, bound["rows"])

@@ -4,10 +4,11 @@ Each environment implements brax's interface (`brax.envs.base.Env`) with the MJX
 `State.pipeline_state`, so brax's wrappers and trainers run on it unchanged. The MuJoCo model
 is Gymnasium's own XML; the task rules (observation, reward, health, reset noise) come from
 `envs.tasks`, shared with the native MuJoCo backend. `impl="jax"` (default) is MJX's JAX
-physics; `impl="warp"` runs MuJoCo Warp's kernels through XLA FFI (float32, fixed per-world
-buffers `WARP_CAPACITY`; a step that overflows one raises `WarpCapacityError` or, with
-`on_overflow="terminate"`, counts as diverged). The episode contract the evaluators rely on
-(`done` on termination only, `info["elapsed_steps"]`, `info["truncation"]`,
+physics, stepped by `envs.integrator`; `impl="warp"` runs MuJoCo Warp's kernels through XLA FFI
+(`envs.warp_physics`: float32, fixed per-world buffers `WARP_CAPACITY`; a step that overflows
+one raises `WarpCapacityError` or, with `on_overflow="terminate"`, counts as diverged;
+these names and `GRAPH_MODES` are importable from here too). The episode contract the
+evaluators rely on (`done` on termination only, `info["elapsed_steps"]`, `info["truncation"]`,
 `info["diverged"]`, the metrics) is in `docs/architecture.md` ("envs/").
 
 Example:
@@ -20,7 +21,6 @@ Example:
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import inspect
 from typing import Any
@@ -28,27 +28,21 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 
+from .integrator import physics_steps
 from .quiet import mujoco_warnings_to_log, output_to_log
 from .tasks import TaskRules, task_options
+from .warp_physics import GRAPH_MODES, WARP_CAPACITY, WarpCapacityError, WarpPhysics, warp_options
 
 with output_to_log("mujoco-mjx import"):  # its "Failed to import warp" line, without Warp
     from brax import envs as brax_envs
     from brax.envs.base import Env, State
     from mujoco import mjx
 
-try:  # MJX internals (mujoco-mjx is pinned); without them, fall back to mjx.step
-    from mujoco.mjx._src import scan as _mjx_scan
-    from mujoco.mjx._src.forward import _RK4_A, _RK4_B, _advance, _integrate_pos
-
-    _rk4_internals = True
-except ImportError:  # pragma: no cover - a different mujoco-mjx
-    _rk4_internals = False
-
 __all__ = [
     "DEFAULT_LS_ITERATIONS",
     "DEFAULT_SOLVER_ITERATIONS",
+    "GRAPH_MODES",
     "IMPLS",
     "WARP_CAPACITY",
     "HalfCheetah",
@@ -84,21 +78,6 @@ ENV_OPTIONS = (
     "on_overflow",
     "graph_mode",
 )
-_ON_OVERFLOW = ("raise", "terminate")
-# How MuJoCo Warp's calls use CUDA graphs (MJX's `GraphMode`): "warp" captures one graph per
-# set of buffer addresses and replays it (a bounded cache), "warp_staged" one graph that
-# copies through staging buffers, "jax" leaves the capture to XLA, "none" launches kernels.
-GRAPH_MODES = ("warp", "warp_staged", "jax", "none")
-
-# MuJoCo Warp's fixed buffers, per world: (nconmax contacts, njmax constraint rows): twice the
-# largest counts benchmarks/warp_capacity.py measured, capped at the geometric bound and never
-# below the broadphase's pairs per world (docs/architecture.md, "envs/"). An overflow is still
-# checked at every step (`on_overflow`).
-WARP_CAPACITY = {
-    "HalfCheetah-v5": (14, 58),
-    "Hopper-v5": (12, 41),
-    "Walker2d-v5": (14, 62),
-}
 
 
 def full_float32_matmuls(fn: Any) -> Any:
@@ -208,7 +187,7 @@ class MjxLocomotionEnv(Env):
         mj_model.opt.iterations = self.solver_iterations
         mj_model.opt.ls_iterations = self.ls_iterations
         self.mj_model = mj_model
-        self._warp: _WarpPhysics | None = None
+        self._warp: WarpPhysics | None = None
         if self.impl == "warp":
             self._put_warp(mj_model, nconmax, njmax, on_overflow, graph_mode)
         else:
@@ -228,18 +207,9 @@ class MjxLocomotionEnv(Env):
         graph_mode: str | None,
     ) -> None:
         """Check the MuJoCo Warp options and put the model on MuJoCo Warp's physics."""
-        default_con, default_jmax = WARP_CAPACITY[self.spec.name]
-        self.nconmax = int(default_con if nconmax is None else nconmax)
-        self.njmax = int(default_jmax if njmax is None else njmax)
-        if self.nconmax < 1 or self.njmax < 1:
-            raise ValueError(f"nconmax and njmax must be >= 1, got {self.nconmax} and {self.njmax}")
-        self.on_overflow = "raise" if on_overflow is None else on_overflow
-        if self.on_overflow not in _ON_OVERFLOW:
-            raise ValueError(f"on_overflow must be one of {_ON_OVERFLOW}, got {on_overflow!r}")
-        self.graph_mode = graph_mode
-        if graph_mode is not None and graph_mode not in GRAPH_MODES:
-            raise ValueError(f"graph_mode must be one of {GRAPH_MODES}, got {graph_mode!r}")
-        self._warp = _WarpPhysics(self.spec.name, mj_model, self.nconmax, self.njmax, graph_mode)
+        options = warp_options(self.spec.name, nconmax, njmax, on_overflow, graph_mode)
+        self.nconmax, self.njmax, self.on_overflow, self.graph_mode = options
+        self._warp = WarpPhysics(self.spec.name, mj_model, self.nconmax, self.njmax, graph_mode)
         self.sys = self._warp.sys
         self._data0 = self._warp.data0
 
@@ -430,237 +400,6 @@ def _impl_and_precision(
             "physics when x64 is on): pass precision='float64', or disable x64"
         )
     return resolved, precision
-
-
-def physics_steps(sys: mjx.Model, data: mjx.Data, n: int) -> mjx.Data:
-    """Advance `data` by `n` physics steps, equal to `n` calls of `mjx.step`.
-
-    MJX-JAX RK4 models are stepped by `_rk4_steps`, which runs MJX's own RK4 stages as one flat
-    loop of `4 n` stages with a single `mjx.forward` in its body (`mjx.step` unrolls four
-    forwards per step): the same numbers from a program a quarter the size to compile. Other
-    integrators, and MuJoCo Warp (one FFI call per step), loop over `mjx.step`.
-
-    Args:
-        sys: the MJX model.
-        data: the MJX data (ctrl already set).
-        n: number of physics steps (static).
-
-    Returns:
-        The data after `n` steps.
-    """
-    rk4 = int(sys.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4)
-    if rk4 and _rk4_internals and sys.impl == mjx.Impl.JAX:
-        return _rk4_steps(sys, data, n)
-    return jax.lax.fori_loop(0, n, lambda _, d: mjx.step(sys, d), data)
-
-
-def _rk4_steps(m: mjx.Model, d: mjx.Data, n: int) -> mjx.Data:
-    """`n` RK4 steps as MJX's `step` computes them, in one loop of 4 n single-forward stages.
-
-    Stage 0 of each step is the plain `forward` of `mjx.step` (tableau row a = 0, which leaves
-    qpos, qvel and act unchanged exactly); stages 1-3 are MJX's `rungekutta4` scan body; after
-    stage 3, MJX's `_advance` integrates the weighted sums, exactly as `rungekutta4` does.
-    """
-    dt = m.opt.timestep
-    a = np.concatenate([[0.0], np.diag(_RK4_A)])
-    b = np.asarray(_RK4_B)
-    c = np.concatenate([[0.0], np.tril(_RK4_A).sum(axis=0)])
-    xs = (
-        jnp.asarray(np.tile(a, n)),
-        jnp.asarray(np.tile(b, n)),
-        jnp.asarray(np.tile(c, n)),
-        jnp.asarray(np.tile([False, False, False, True], n)),
-    )
-    integrate = lambda *args: _integrate_pos(*args, dt=dt)  # noqa: E731
-
-    def stage(carry: Any, x: Any) -> tuple[Any, None]:
-        d0, d, kqvel, qvel_sum, qacc_sum, act_dot_sum = carry
-        a_i, b_i, c_i, last = x
-        dqvel, dqacc, dact_dot = a_i * kqvel, a_i * d.qacc, a_i * d.act_dot
-        kqpos = _mjx_scan.flat(m, integrate, "jqv", "q", m.jnt_type, d0.qpos, dqvel)
-        kact = d0.act + dact_dot * dt
-        kqvel = d0.qvel + dqacc * dt
-        time = d0.time + c_i * dt
-        d = mjx.forward(m, d.replace(qpos=kqpos, qvel=kqvel, act=kact, time=time))
-        qvel_sum = qvel_sum + b_i * kqvel
-        qacc_sum = qacc_sum + b_i * d.qacc
-        act_dot_sum = act_dot_sum + b_i * d.act_dot
-
-        def finish(d: mjx.Data) -> mjx.Data:
-            d = d.replace(qpos=d0.qpos, qvel=d0.qvel, act=d0.act, time=d0.time)
-            return _advance(m, d, act_dot_sum, qacc_sum, qvel_sum)
-
-        d = jax.lax.cond(last, finish, lambda d: d, d)
-        d0 = jax.tree_util.tree_map(lambda new, old: jnp.where(last, new, old), d, d0)
-        zeros = lambda x: jnp.where(last, jnp.zeros_like(x), x)  # noqa: E731
-        carry = (d0, d, kqvel, zeros(qvel_sum), zeros(qacc_sum), zeros(act_dot_sum))
-        return carry, None
-
-    zero = lambda x: jnp.zeros_like(x)  # noqa: E731
-    carry = (d, d, d.qvel, zero(d.qvel), zero(d.qacc), zero(d.act_dot))
-    carry, _ = jax.lax.scan(stage, carry, xs)
-    return carry[0]
-
-
-class WarpCapacityError(RuntimeError):
-    """A MuJoCo Warp contact or constraint buffer overflowed (see `MjxLocomotionEnv`)."""
-
-
-class _WarpPhysics:
-    """MuJoCo Warp physics of one task, with a state that batches like any JAX pytree.
-
-    MuJoCo Warp keeps the contacts of ALL the worlds of a batch in one shared buffer
-    (`naconmax` = worlds x `nconmax` entries, unbatched under `jax.vmap`) and marks its type
-    `DataWarp` as a custom vmappable, so a batched `mjx.Data` has leaves without the batch
-    dimension. Such a state cannot go through the code that treats env states as pytrees of
-    batch-leading arrays (`jnp.where` over a batch, sharding, padding). So the env's states
-    hold `mjx.Data` with `_impl` a plain dict of MuJoCo Warp's per-world fields only, and
-    `run` builds the full `DataWarp` around each physics call: a fresh contact buffer sized
-    for the batch being traced (`_buffer`, a `custom_vmap` whose batching rule sees the batch
-    size), and MuJoCo Warp's static sizes. The buffer's contents are scratch: collision
-    detection rewrites it at every physics step before anything reads it.
-    """
-
-    def __init__(
-        self,
-        task: str,
-        mj_model: mujoco.MjModel,
-        nconmax: int,
-        njmax: int,
-        graph_mode: str | None,
-    ) -> None:
-        try:  # the optional warp-lang, only for impl="warp"; MuJoCo Warp's types need it
-            import warp
-        except ImportError as e:
-            raise ImportError(
-                "impl='warp' needs MuJoCo Warp's dependency warp-lang 1.18.0: "
-                "pip install 'mujoco-mjx[warp]' (or this package's 'warp' extra)"
-            ) from e
-        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
-        from mujoco.mjx.warp import types as mjxw_types
-
-        self._overflow_type = OverflowType
-        if warp.config.log_level == warp.LOG_INFO:  # Warp's default: a banner, a line a kernel
-            warp.config.log_level = warp.LOG_WARNING
-        self.task, self.nconmax, self.njmax = task, nconmax, njmax
-        self._DataWarp = mjxw_types.DataWarp
-        # Buffer overflows; the solver's iteration-limit bits are not errors.
-        self.capacity_bits = int(
-            OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
-        )
-        mode = None if graph_mode is None else getattr(mjxw_types.GraphMode, graph_mode.upper())
-        sys = mjx.put_model(mj_model, impl="warp", graph_mode=mode)
-        # No kernel printf per overflowing world and step: overflows are checked here.
-        self.sys = sys.replace(opt=sys.opt.replace(_impl=sys.opt._impl.replace(warn_overflow=0)))
-        data = mjx.make_data(mj_model, impl="warp", naconmax=nconmax, njmax=njmax)
-        impl = data._impl
-        names = [f.name for f in dataclasses.fields(impl)]
-        shared = set(mjxw_types.DATA_NON_VMAP)
-        shared_values = {k: getattr(impl, k) for k in names if k in shared}
-        self._static = {k: v for k, v in shared_values.items() if isinstance(v, int)}
-        shared_arrays = {k: v for k, v in shared_values.items() if k not in self._static}
-        # The contact buffer: the contact fields of leading dimension naconmax (worlds x
-        # nconmax); the other shared arrays (the contact and pair counters, which collision
-        # detection resets, and empty flex fields) are used as they are.
-        self._per_world_buffer = {
-            k: v
-            for k, v in shared_arrays.items()
-            if k.startswith("contact__") and v.ndim and v.shape[0] == nconmax
-        }
-        self._fixed = {k: v for k, v in shared_arrays.items() if k not in self._per_world_buffer}
-        self._world_keys = tuple(k for k in names if k not in shared)
-        self.data0 = data.replace(_impl={k: getattr(impl, k) for k in self._world_keys})
-        self._buffer_fns: dict[int, Any] = {}
-        self._raise_fn = _overflow_raiser(self._message)
-
-    def _buffer_fn(self, worlds: int) -> Any:
-        """The `custom_vmap` returning a zero contact buffer for `worlds` x the traced batch."""
-        if worlds not in self._buffer_fns:
-            per_world = self._per_world_buffer
-
-            @jax.custom_batching.custom_vmap
-            def buffer(x: jax.Array) -> dict[str, jax.Array]:
-                del x
-                return {
-                    k: jnp.tile(jnp.asarray(v), (worlds,) + (1,) * (v.ndim - 1))
-                    for k, v in per_world.items()
-                }
-
-            @buffer.def_vmap
-            def _rule(axis_size: int, in_batched: Any, x: jax.Array) -> tuple[Any, Any]:
-                # Under a further vmap, x[0] is still batched there: its rule multiplies again.
-                out = self._buffer_fn(worlds * axis_size)(x[0] if in_batched[0] else x)
-                return out, jax.tree_util.tree_map(lambda _: False, out)
-
-            self._buffer_fns[worlds] = buffer
-        return self._buffer_fns[worlds]
-
-    def run(self, fn: Any, data: mjx.Data) -> mjx.Data:
-        """`fn(sys, full_data)` on the state-form `data`; returns the state form again."""
-        buffer = self._buffer_fn(1)(data.qpos)
-        naconmax = next(iter(buffer.values())).shape[0] if buffer else self.nconmax
-        static = {**self._static, "naconmax": naconmax, "naccdmax": naconmax}
-        impl = self._DataWarp(**data._impl, **buffer, **self._fixed, **static)
-        out = fn(self.sys, data.replace(_impl=impl))
-        return out.replace(_impl={k: getattr(out._impl, k) for k in self._world_keys})
-
-    def overflowed(self, data: mjx.Data, raise_now: bool) -> jax.Array:
-        """Whether a buffer overflowed during the physics steps that produced `data`.
-
-        MuJoCo Warp ORs overflow bits into each world's `overflow` at every step; the
-        iteration-limit bits are ignored. With `raise_now`, a batch with any overflowing
-        world raises `WarpCapacityError` on the host (one host callback per batch and step,
-        only when it happens).
-        """
-        flags = jnp.bitwise_and(data._impl["overflow"], self.capacity_bits)
-        if raise_now:
-            flags = self._raise_fn(flags)
-        return flags != 0
-
-    def _message(self, worlds: int, bits: int) -> str:
-        bit_types = self._overflow_type
-        kinds = ", ".join(b.name for b in bit_types if b.value and bits & b.value) or "?"
-        return (
-            f"{self.task}: MuJoCo Warp buffer overflow ({kinds}) in {worlds} world(s): "
-            f"the physics of that step dropped contacts or constraints. The buffers hold "
-            f"nconmax={self.nconmax} contacts and njmax={self.njmax} constraint rows per world; "
-            f"make the env with larger ones, e.g. envs.make({self.task!r}, impl='warp', "
-            f"nconmax={2 * self.nconmax}, njmax={2 * self.njmax})"
-        )
-
-
-def _overflow_raiser(message: Any) -> Any:
-    """A `custom_vmap` identity on overflow bits that raises `WarpCapacityError` if any is set.
-
-    Unbatched it tests its one world; its batching rule reduces over the batch first, so the
-    host callback sits behind one `lax.cond` per batch and step and runs only on an overflow
-    (inside a further vmap the cond turns into a select: the callback then runs every step,
-    and raises only when a count is non-zero).
-    """
-
-    def fail(worlds: Any, bits: Any) -> None:
-        if int(worlds) > 0:
-            raise WarpCapacityError(message(int(worlds), int(bits)))
-
-    def check(worlds: jax.Array, bits: jax.Array) -> None:
-        jax.lax.cond(worlds > 0, lambda: jax.debug.callback(fail, worlds, bits), lambda: None)
-
-    @jax.custom_batching.custom_vmap
-    def raiser(flags: jax.Array) -> jax.Array:
-        check((flags != 0).astype(jnp.int32), flags)
-        return flags
-
-    @raiser.def_vmap
-    def _rule(axis_size: int, in_batched: Any, flags: jax.Array) -> tuple[jax.Array, Any]:
-        del axis_size
-        if not in_batched[0]:
-            return raiser(flags), False
-        worlds = jnp.sum((flags != 0).astype(jnp.int32), axis=0)
-        bits = jax.lax.reduce(flags, np.int32(0), jax.lax.bitwise_or, (0,))
-        check(worlds, bits)
-        return flags, True
-
-    return raiser
 
 
 def _diverged(data: mjx.Data) -> jax.Array:

@@ -19,8 +19,8 @@ import pytest
 from benchmark_module import load_benchmark
 
 from mbeann_jax import envs
-from mbeann_jax.envs.mjx_env import WARP_CAPACITY
 from mbeann_jax.envs.tasks import TASK_NAMES
+from mbeann_jax.envs.warp_physics import WARP_CAPACITY
 
 ROOT = Path(__file__).resolve().parents[1]
 
