@@ -15,7 +15,7 @@ import pytest  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 from matplotlib.patches import Circle, FancyArrowPatch  # noqa: E402
 
-from mbeann_jax.analysis import network_plot, plot  # noqa: E402
+from mbeann_jax.analysis import curves, network_plot, plot  # noqa: E402
 from mbeann_jax.formats.history_io import load_run, read_history, write_history  # noqa: E402
 from mbeann_jax.genomes.genome import ROLE_HIDDEN, ROLE_INPUT, ROLE_OUTPUT, Genome  # noqa: E402
 from mbeann_jax.genomes.mutation import MutationConfig, mutate  # noqa: E402
@@ -49,7 +49,7 @@ def histories() -> dict[str, dict]:
 
 
 def test_curve_stats_mean_std(histories: dict[str, dict]) -> None:
-    s = plot.curve_stats(histories, "best")
+    s = curves.curve_stats(histories, "best")
     assert list(s) == ["mbeann", "split-mbeann"]
     for alg, h in histories.items():
         m = h["best"].reshape(-1, 6)  # rows are trial-major
@@ -63,10 +63,10 @@ def test_pooling_runs_and_missing_generations(histories: dict[str, dict]) -> Non
     a = histories["mbeann"]
     b = histories["split-mbeann"]
     short = {k: v[b["generation"] < 3] for k, v in b.items()}
-    s = plot.curve_stats({"mix": [a, short]}, "best")["mix"]
+    s = curves.curve_stats({"mix": [a, short]}, "best")["mix"]
     np.testing.assert_array_equal(s["n"], [9, 9, 9, 4, 4, 4])
     np.testing.assert_allclose(s["mean"][3:], a["best"].reshape(4, 6)[:, 3:].mean(axis=0))
-    final = plot.final_samples({"mix": [a, short]})["mix"]
+    final = curves.final_samples({"mix": [a, short]})["mix"]
     assert final.size == 9
     np.testing.assert_allclose(final[:4], a["best"].reshape(4, 6)[:, -1])
     np.testing.assert_allclose(final[4:], short["best"].reshape(5, 3)[:, -1])
@@ -80,7 +80,7 @@ def test_group_runs_from_directories(tmp_path: Path, histories: dict[str, dict])
         (d / "config.json").write_text(json.dumps({"task": "Hopper-v5", "algorithm": alg}))
         write_history(d / "history.csv", histories[alg])
         dirs.append(d)
-    groups = plot.group_runs(dirs)
+    groups = curves.group_runs(dirs)
     assert list(groups) == ["mbeann", "split-mbeann"]
     np.testing.assert_allclose(groups["mbeann"][0]["best"], histories["mbeann"]["best"])
     assert load_run(dirs[0]).task == "Hopper-v5"
@@ -117,7 +117,7 @@ def test_plot_figures(tmp_path: Path, histories: dict[str, dict]) -> None:
     with pytest.raises(ValueError, match="column"):
         plot.plot_topology(histories, "best")
     with pytest.raises(ValueError, match="no column"):
-        plot.curve_stats(histories, "nope")
+        curves.curve_stats(histories, "nope")
 
 
 def test_plot_reevaluation_places_every_champion() -> None:
@@ -240,7 +240,7 @@ def test_engine_history_object_and_nan_rows(tmp_path: Path) -> None:
         for t in range(2)
         for g in range(3)
     ]
-    s = plot.curve_stats({"split-mbeann": History(rows)}, "best")["split-mbeann"]
+    s = curves.curve_stats({"split-mbeann": History(rows)}, "best")["split-mbeann"]
     np.testing.assert_array_equal(s["n"], [2, 0, 2])
     np.testing.assert_allclose(s["mean"][[0, 2]], [0.5, 2.5])
     assert np.isnan(s["mean"][1])
@@ -252,11 +252,11 @@ def test_engine_history_object_and_nan_rows(tmp_path: Path) -> None:
     )
     h = read_history(path)
     assert h["generation"].dtype == np.int64 and np.isnan(h["best"][[1, 4]]).all()
-    np.testing.assert_allclose(plot.final_samples({"a": h})["a"], [2.0, 3.0])
-    assert list(plot.curve_stats(h)) == ["run"]  # a single, unlabelled history
-    assert list(plot.curve_stats(History(rows))) == ["run"]
+    np.testing.assert_allclose(curves.final_samples({"a": h})["a"], [2.0, 3.0])
+    assert list(curves.curve_stats(h)) == ["run"]  # a single, unlabelled history
+    assert list(curves.curve_stats(History(rows))) == ["run"]
     with pytest.raises(ValueError, match="run directories or RunData"):
-        plot.group_runs([h])
+        curves.group_runs([h])
 
 
 def test_env_step_curves_follow_cumulative_steps() -> None:
@@ -266,7 +266,7 @@ def test_env_step_curves_follow_cumulative_steps() -> None:
         "best": np.array([1.0, 3.0, 2.0, 5.0, 4.0]),
         "env_steps": np.array([10, 10, 10, 20, 20]),
     }
-    c = plot.env_step_curves({"split-mbeann": h}, points=5)["split-mbeann"]
+    c = curves.env_step_curves({"split-mbeann": h}, points=5)["split-mbeann"]
     # trial 0: 10, 20, 30 steps -> best so far 1, 3, 3; trial 1: 20, 40 steps -> 5, 5.
     np.testing.assert_array_equal(c["steps"], [0, 10, 20, 30, 40])
     np.testing.assert_array_equal(c["n"], [0, 1, 2, 2, 1])
@@ -277,4 +277,4 @@ def test_env_step_curves_follow_cumulative_steps() -> None:
     assert ax.get_xlabel() == "environment steps per trial"
     plt.close(ax.figure)
     with pytest.raises(ValueError, match="points must be >= 2"):
-        plot.env_step_curves({"a": h}, points=1)
+        curves.env_step_curves({"a": h}, points=1)

@@ -223,7 +223,7 @@ RECORDS = ["cpu_halfcheetah", "cpu_hopper", "cpu_walker2d", "gpu_halfcheetah", "
 def test_committed_report_tables_are_reproduced(record: str) -> None:
     """Every test table of a committed ``report.json`` (its samples in, its rows out) and its
     markdown rows in ``report.md``: the same numbers as the release that wrote them."""
-    from mbeann_jax.analysis.plot import label_of
+    from mbeann_jax.analysis.style import label_of
 
     data = json.loads((ROOT / "docs" / "results" / record / "report.json").read_text())
     report_md = (ROOT / "docs" / "results" / record / "report.md").read_text()

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from mbeann_jax.analysis import plot
+from mbeann_jax.analysis import curves, plot, style
 from mbeann_jax.analysis.replay import replay_best_champion, replay_trial_champions
 from mbeann_jax.analysis.report_rows import (
     blank_line_after,
@@ -280,7 +280,7 @@ def _runs_rows(groups: Any, runs: dict[str, list[RunData]]) -> list[str]:
         low, high = min(lengths), max(lengths)
         n_gen = f"{low}" if low == high else f"{low}-{high}"
         paths = ", ".join(f"`{r.path}`" for r in rs)
-        md.append(f"| {plot.label_of(alg)} | {paths} | {n_trials} | {n_gen} |")
+        md.append(f"| {style.label_of(alg)} | {paths} | {n_trials} | {n_gen} |")
     return md
 
 
@@ -294,9 +294,9 @@ _CAPTIONS = (
 
 def _report_task(task: str, runs: dict[str, list[RunData]], o: _Options) -> _TaskResult:
     """One task's figures, tables, replays and markdown (see :func:`report`)."""
-    groups = plot.group_runs({a: list(rs) for a, rs in runs.items()})
+    groups = curves.group_runs({a: list(rs) for a, rs in runs.items()})
     figs = _figures(task, groups, runs, o)
-    final = plot.final_samples(groups)
+    final = curves.final_samples(groups)
     table = pairwise_table(final, o.alpha)
     md = [f"## {task}", "", *_runs_rows(groups, runs)]
     notes = [n for alg in groups for n in run_warnings(alg, runs[alg])]
@@ -370,7 +370,9 @@ def _replays(
         return
     per_trial = {
         a: replay_trial_champions(
-            runs[a], o.trial_episodes, progress=f"{task} {plot.label_of(a)}" if o.progress else None
+            runs[a],
+            o.trial_episodes,
+            progress=f"{task} {style.label_of(a)}" if o.progress else None,
         )
         for a in groups
     }

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from mbeann_jax.analysis import plot
+from mbeann_jax.analysis import curves, style
 from mbeann_jax.analysis.stats import ComparisonTable, pairwise_mann_whitney
 from mbeann_jax.formats.history_io import RunData
 
@@ -42,7 +42,7 @@ def unreplayed_trials(
         if left:
             shown = ", ".join(str(t) for t in left)
             notes.append(
-                f"{plot.label_of(algorithm)}: trial(s) {shown} of `{run.path}` have no "
+                f"{style.label_of(algorithm)}: trial(s) {shown} of `{run.path}` have no "
                 f"best-champion file, so the re-evaluation leaves them out "
                 f"({run.trials.size - len(left)} of {run.trials.size} trials of that run)."
             )
@@ -61,7 +61,7 @@ def replay_rows(replays: dict[str, dict[str, Any]], episodes: int) -> list[str]:
     for alg, r in replays.items():  # the run tells pooled runs' trial numbers apart
         fitness = "-" if r["fitness"] is None else f"{r['fitness']:.1f}"
         rows.append(
-            f"| {plot.label_of(alg)} | `{r['run']}` | {r['trial']} | {r['generation']} "
+            f"| {style.label_of(alg)} | `{r['run']}` | {r['trial']} | {r['generation']} "
             f"| {fitness} | {r['gym_mean']:.1f} | {r['gym_std']:.1f} |"
         )
     return rows + [""]
@@ -97,10 +97,10 @@ def summary_rows(final: dict[str, np.ndarray]) -> list[str]:
     ]
     for alg, v in final.items():
         if v.size == 0:  # no trial with a finite value (see nonfinite_trials)
-            lines.append(f"| {plot.label_of(alg)} | 0 | - | - | - | - | - |")
+            lines.append(f"| {style.label_of(alg)} | 0 | - | - | - | - | - |")
             continue
         lines.append(
-            f"| {plot.label_of(alg)} | {v.size} | {np.mean(v):.2f} | {np.std(v):.2f} | "
+            f"| {style.label_of(alg)} | {v.size} | {np.mean(v):.2f} | {np.std(v):.2f} | "
             f"{np.median(v):.2f} | {np.min(v):.2f} | {np.max(v):.2f} |"
         )
     return lines
@@ -132,7 +132,7 @@ def nonfinite_trials(algorithm: str, runs: Sequence[RunData]) -> list[str]:
             counts = run.history["n_diverged"][np.isin(trial, left)]
             episodes = f", {int(np.nansum(counts)):,} episodes"
         notes.append(
-            f"{plot.label_of(algorithm)}: trial(s) {', '.join(map(str, left))} of `{run.path}` "
+            f"{style.label_of(algorithm)}: trial(s) {', '.join(map(str, left))} of `{run.path}` "
             f"never had a finite fitness (every evaluation NaN or infinite{episodes}; a "
             "non-finite fitness counts as -inf), so they have no best fitness and are left out "
             f"of the fitness figures, summaries and tests ({len(left)} of {run.trials.size} "
@@ -148,7 +148,7 @@ def pairwise_table(samples: dict[str, np.ndarray], alpha: float) -> ComparisonTa
     samples = {a: v for a, v in samples.items() if np.asarray(v).size}
     if len(samples) < 2:
         return None
-    return pairwise_mann_whitney({plot.label_of(a): v for a, v in samples.items()}, alpha=alpha)
+    return pairwise_mann_whitney({style.label_of(a): v for a, v in samples.items()}, alpha=alpha)
 
 
 def final_links(groups: Any, runs: dict[str, list[RunData]]) -> dict[str, np.ndarray]:
@@ -156,7 +156,7 @@ def final_links(groups: Any, runs: dict[str, list[RunData]]) -> dict[str, np.nda
     lacks the ``best_links`` column (then no link test is made)."""
     if not all("best_links" in r.history for rs in runs.values() for r in rs):
         return {}
-    return plot.final_samples(groups, "best_links")
+    return curves.final_samples(groups, "best_links")
 
 
 # Settings that do not change a run's results: how often it checkpoints, and how many native
@@ -190,7 +190,7 @@ def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
         last = r.history["generation"].max() + 1 if r.history["generation"].size else 0
         if isinstance(want, int) and last < want:
             notes.append(
-                f"{plot.label_of(algorithm)}: `{r.path}` is incomplete ({last} of {want} "
+                f"{style.label_of(algorithm)}: `{r.path}` is incomplete ({last} of {want} "
                 "generations); its final values are those of its last generation."
             )
     if len(runs) > 1:
@@ -199,12 +199,12 @@ def run_warnings(algorithm: str, runs: Sequence[RunData]) -> list[str]:
         differ = [k for k in keys if any(c.get(k) != cfgs[0].get(k) for c in cfgs[1:])]
         if differ:
             notes.append(
-                f"{plot.label_of(algorithm)}: the pooled runs differ in {', '.join(differ)}."
+                f"{style.label_of(algorithm)}: the pooled runs differ in {', '.join(differ)}."
             )
         shared = _shared_seeds(runs)
         if shared:
             notes.append(
-                f"{plot.label_of(algorithm)}: the pooled runs share trial seeds "
+                f"{style.label_of(algorithm)}: the pooled runs share trial seeds "
                 f"{_seed_list(shared)}, so those trials are repeats, not independent samples "
                 "(trial k has seed `seed + k`: a run adding trials to an N-trial run of seed S "
                 "needs --seed S+N)."
@@ -265,7 +265,7 @@ def cost_rows(costs: dict[str, list[dict[str, Any]]]) -> list[str]:
     for alg, cs in costs.items():
         for c in cs:
             rows.append(
-                f"| {plot.label_of(alg)} | `{c['run']}` | {cell(c['env_steps_taken'], ',')} "
+                f"| {style.label_of(alg)} | `{c['run']}` | {cell(c['env_steps_taken'], ',')} "
                 f"| {cell(c['env_steps_executed'], ',')} "
                 f"| {cell(c['executed_over_taken'], '.3f')} | {cell(c['eval_seconds'], '.1f')} |"
             )
