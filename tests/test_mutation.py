@@ -12,15 +12,17 @@ from reference_network import GAIN, ReferenceNetwork, reference_step
 
 from mbeann_jax.bridge.phenotype import transform
 from mbeann_jax.genomes.genome import ROLE_HIDDEN, ROLE_INPUT, ROLE_OUTPUT, Genome
+from mbeann_jax.genomes.link_pairs import (
+    allowed_pairs,
+    free_pairs,
+    n_allowed_pairs,
+    nth_pair,
+    operon_hidden,
+)
 from mbeann_jax.genomes.mutation import (
     MutationConfig,
-    _free_pairs,
-    _n_allowed,
-    _operon_hidden,
-    _pair,
     add_link,
     add_node,
-    allowed_pairs,
     mutate,
     mutate_parameters,
     mutate_population,
@@ -171,17 +173,17 @@ def test_allowed_pairs_match_the_rules():
             assert len(set(pairs)) == len(pairs)
             expected = {(s, d) for s, d in every if allowed_by_rules(g, s, d) == op}
             assert set(pairs) == expected
-            hidden = _operon_hidden(g, op)
-            n_allowed = _n_allowed(g.n_inputs, g.n_outputs, hidden.shape[0])
+            hidden = operon_hidden(g, op)
+            n_allowed = n_allowed_pairs(g.n_inputs, g.n_outputs, hidden.shape[0])
             assert n_allowed == len(pairs)
             # The scalar pair numbering agrees with the vector one.
             assert [
-                _pair(k, g.n_inputs, g.n_outputs, hidden.tolist()) for k in range(n_allowed)
+                nth_pair(k, g.n_inputs, g.n_outputs, hidden.tolist()) for k in range(n_allowed)
             ] == pairs
             # The enumerated free pairs are exactly the allowed, unlinked pairs.
             linked = set(zip(g.link_src.tolist(), g.link_dst.tolist(), strict=True))
             keys = g.link_src * g.next_node_id + g.link_dst
-            src, dst = _free_pairs(g, op, hidden, g.next_node_id, keys)
+            src, dst = free_pairs(g, op, hidden, g.next_node_id, keys)
             free = list(zip(src.tolist(), dst.tolist(), strict=True))
             assert set(free) == expected - linked and len(free) == len(set(free))
             assert free == [pq for pq in pairs if pq not in linked]  # in pair-number order
@@ -326,7 +328,7 @@ def test_network_probability_mode():
     assert n_ops >= 3
     counts = np.bincount(g.link_operon, minlength=n_ops)
     free = [
-        _n_allowed(g.n_inputs, g.n_outputs, _operon_hidden(g, op).shape[0]) - counts[op]
+        n_allowed_pairs(g.n_inputs, g.n_outputs, operon_hidden(g, op).shape[0]) - counts[op]
         for op in range(n_ops)
     ]
     target = int(np.argmax(free))

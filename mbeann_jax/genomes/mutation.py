@@ -17,11 +17,30 @@ from collections.abc import Sequence
 import numpy as np
 
 from mbeann_jax.genomes.genome import ROLE_HIDDEN, Genome
+from mbeann_jax.genomes.link_pairs import (
+    allowed_pairs,
+    free_pairs,
+    n_allowed_pairs,
+    nth_pair,
+    operon_hidden,
+)
 
 try:  # the clip ufunc itself, without np.clip's Python-level dispatch (small arrays)
     from numpy._core.umath import clip as _clip
 except ImportError:  # pragma: no cover
     _clip = np.clip
+
+__all__ = [
+    "NEW_NODE_BIAS",
+    "SPLIT_WEIGHT",
+    "MutationConfig",
+    "add_link",
+    "add_node",
+    "allowed_pairs",
+    "mutate",
+    "mutate_parameters",
+    "mutate_population",
+]
 
 NEW_NODE_BIAS = 0.5
 SPLIT_WEIGHT = 1.0
@@ -291,108 +310,9 @@ def add_node(genome: Genome, config: MutationConfig, rng: np.random.Generator) -
 
 # ---------------------------------------------------------------------- add-link
 #
-# The allowed pairs of an operon are numbered k = 0 .. n_allowed - 1 (no table is built):
-#   operon 0:       k < I*O: input k // O -> output I + k % O; then output self-loops.
-#   operon i >= 1:  hidden set H (h nodes, id order), sources S = (inputs, outputs, H):
-#                   k < (I+O+h)*h: S[k // h] -> H[k % h]; then H[k2 // O] -> output I + k2 % O.
-# Add-link samples k uniformly and rejects linked pairs (exactly uniform over the free pairs);
-# when fewer than 1/8 of the pairs are free it enumerates the free pairs instead.
-
-
-def _n_allowed(n_in: int, n_out: int, h: int) -> int:
-    if h == 0:
-        return n_in * n_out + n_out
-    return (n_in + n_out + h) * h + h * n_out
-
-
-def _pair(k: int, n_in: int, n_out: int, hidden: list[int]) -> tuple[int, int]:
-    """The k-th allowed pair of an operon (scalar version)."""
-    h = len(hidden)
-    if h == 0:
-        if k < n_in * n_out:
-            return k // n_out, n_in + k % n_out
-        o = n_in + k - n_in * n_out
-        return o, o
-    n_io = n_in + n_out
-    a = (n_io + h) * h
-    if k < a:
-        s = k // h
-        return (s if s < n_io else hidden[s - n_io]), hidden[k % h]
-    k -= a
-    return hidden[k // n_out], n_in + k % n_out
-
-
-def _pairs(n_in: int, n_out: int, hidden: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All allowed pairs of an operon, in k order (vector version of :func:`_pair`)."""
-    h = hidden.shape[0]
-    n_io = n_in + n_out
-    outputs = np.arange(n_in, n_io, dtype=np.int64)
-    if h == 0:
-        src = np.concatenate([np.repeat(np.arange(n_in, dtype=np.int64), n_out), outputs])
-        dst = np.concatenate([np.tile(outputs, n_in), outputs])
-        return src, dst
-    sources = np.concatenate([np.arange(n_io, dtype=np.int64), hidden])
-    src = np.concatenate([np.repeat(sources, h), np.repeat(hidden, n_out)])
-    dst = np.concatenate([np.tile(hidden, n_io + h), np.tile(outputs, h)])
-    return src, dst
-
-
-def allowed_pairs(genome: Genome, operon: int) -> tuple[np.ndarray, np.ndarray]:
-    """All allowed (source, target) pairs of one operon, linked or not.
-
-    Operon 0: input -> output and output self-loops. Operon ``i >= 1`` with hidden nodes H:
-    (input | output | H) -> H and H -> output (self-loops on H included).
-
-    Args:
-        genome: the genome.
-        operon: the operon id.
-
-    Returns:
-        ``(src, dst)`` int64 arrays of node ids.
-    """
-    if not 0 <= operon < genome.next_operon_id:
-        raise ValueError(f"operon {operon} does not exist (genome has {genome.n_operons})")
-    hidden = _operon_hidden(genome, operon)
-    return _pairs(genome.n_inputs, genome.n_outputs, hidden)
-
-
-def _operon_hidden(g: Genome, op: int) -> np.ndarray:
-    """Ids of the hidden nodes of operon ``op`` (ids are positions; inputs/outputs are in 0)."""
-    if op == 0:
-        return np.zeros(0, np.int64)
-    return (g.node_operon == op).nonzero()[0]
-
-
-_OPERON0_GRID: dict[tuple[int, int], np.ndarray] = {}
-
-
-def _operon0_grid(n_in: int, n_out: int) -> np.ndarray:
-    """Allowed cells of operon 0's (I + O) x O grid (cell ``s * O + d - I``), flattened."""
-    grid = _OPERON0_GRID.get((n_in, n_out))
-    if grid is None:
-        grid = np.zeros((n_in + n_out, n_out), bool)
-        grid[:n_in] = True
-        grid[n_in + np.arange(n_out), np.arange(n_out)] = True
-        grid = grid.reshape(-1)
-        grid.flags.writeable = False
-        _OPERON0_GRID[(n_in, n_out)] = grid
-    return grid
-
-
-def _free_pairs(
-    g: Genome, op: int, hidden: np.ndarray, stride: int, keys: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The allowed, not yet linked (source, target) pairs of one operon, in pair-number order."""
-    n_in, n_out = g.n_inputs, g.n_outputs
-    if op == 0:
-        mine = g.link_operon == 0
-        taken = np.zeros((n_in + n_out) * n_out, bool)
-        taken[g.link_src[mine] * n_out + (g.link_dst[mine] - n_in)] = True
-        cells = (_operon0_grid(n_in, n_out) > taken).nonzero()[0]
-        return cells // n_out, n_in + cells % n_out
-    src, dst = _pairs(n_in, n_out, hidden)
-    free = ~np.isin(src * stride + dst, keys)
-    return src[free], dst[free]
+# Add-link numbers the allowed pairs of an operon (genomes.link_pairs), samples a number k
+# uniformly and rejects linked pairs (exactly uniform over the free pairs); when fewer than 1/8
+# of the pairs are free it enumerates the free pairs instead.
 
 
 def _append(a: np.ndarray, values: list) -> np.ndarray:
@@ -418,8 +338,8 @@ def _add_link(g: Genome, config: MutationConfig, rng: np.random.Generator) -> No
     new_dst: list[int] = []
     new_op: list[int] = []
     for op in selected:
-        hidden = _operon_hidden(g, op)
-        n_allowed = _n_allowed(n_in, n_out, hidden.shape[0])
+        hidden = operon_hidden(g, op)
+        n_allowed = n_allowed_pairs(n_in, n_out, hidden.shape[0])
         n_free = n_allowed - counts[op]
         if n_free <= 0:
             continue
@@ -429,11 +349,11 @@ def _add_link(g: Genome, config: MutationConfig, rng: np.random.Generator) -> No
             hid = hidden.tolist()
             while True:
                 k = min(int(rng.random() * n_allowed), n_allowed - 1)
-                s, d = _pair(k, n_in, n_out, hid)
+                s, d = nth_pair(k, n_in, n_out, hid)
                 if not np.count_nonzero(keys == s * stride + d):
                     break
         else:
-            src, dst = _free_pairs(g, op, hidden, stride, keys)
+            src, dst = free_pairs(g, op, hidden, stride, keys)
             k = min(int(rng.random() * src.shape[0]), src.shape[0] - 1)
             s, d = int(src[k]), int(dst[k])
         new_src.append(s)
