@@ -133,6 +133,7 @@ def save_checkpoint(
     meta = json.loads(json.dumps(dict(meta, format=FORMAT, version=VERSION, empty=empty)))
     meta["digest"] = digest(flat, meta)
     Path(directory).mkdir(parents=True, exist_ok=True)
+    quiet_closed_loop_callbacks()  # a save cut short by Ctrl-C or SIGTERM leaves writes in flight
     mngr = _manager(directory, keep=keep, create=True)
     try:
         mngr.save(
@@ -179,7 +180,7 @@ def latest_step(directory: str | os.PathLike[str]) -> int | None:
 
 
 def _closed_loop_callback(unraisable: Any) -> bool:
-    """Whether an unraisable error is a read's call into an event loop that has closed."""
+    """Whether an unraisable error is checkpoint I/O calling into an event loop that has closed."""
     error = unraisable.exc_value
     if unraisable.object is not None or not isinstance(error, RuntimeError):
         return False
@@ -190,14 +191,16 @@ def _closed_loop_callback(unraisable: Any) -> bool:
 
 
 def quiet_closed_loop_callbacks() -> None:
-    """Log, instead of printing, the errors of reads that end after their event loop closed.
+    """Log, instead of printing, the errors of checkpoint I/O that ends after its event loop closed.
 
-    When a restore fails on a damaged file, orbax closes its asyncio event loop while
-    tensorstore still reads the checkpoint's other files; as each read ends, tensorstore calls
-    the closed loop's ``call_soon_threadsafe``, whose ``RuntimeError: Event loop is closed``
-    Python prints as a traceback (dozens of lines around the warning that names the damaged
-    checkpoint, although the restore's result is right). Those errors go to :data:`LOGGER` at
-    DEBUG level; every other unraisable error keeps its handling. Installed once per process.
+    When a restore fails on a damaged file, or a save is cut short by Ctrl-C or SIGTERM, orbax
+    closes its asyncio event loop while tensorstore still reads or writes the checkpoint's
+    other files; as each of those ends, tensorstore calls the closed loop's
+    ``call_soon_threadsafe``, whose ``RuntimeError: Event loop is closed`` Python prints as a
+    traceback (dozens of lines around the one message that matters, although the restore's
+    result is right and the interrupted save is replaced by the run's own save of its last
+    complete generation). Those errors go to :data:`LOGGER` at DEBUG level; every other
+    unraisable error keeps its handling. Installed once per process.
     """
     previous = sys.unraisablehook
     if getattr(previous, "_mbeann_closed_loop", False):
