@@ -423,7 +423,7 @@ class MJXEvaluator:
 
             host = (*padded, steps)
             names = (*_OUTPUTS, "steps_run")
-            out, timing = self._device_call(lockstep, host, _INPUTS, names, t0, compile_seconds)
+            out, timing = self._run_program(lockstep, host, _INPUTS, names, t0, compile_seconds)
             steps_run = int(out[6])
             return _result(out, b, timing, steps_run=steps_run, executed_steps=b_pad * steps_run)
         per_device = b_pad // self.n_devices
@@ -431,7 +431,7 @@ class MJXEvaluator:
         host = (*padded, n_valid.astype(np.int32), steps)
         names = (*_OUTPUTS, "queue_chunks", "queue_active_steps")
         in_names = (*_INPUTS, "queue_episodes")
-        out, timing = self._device_call(queue_fn, host, in_names, names, t0, compile_seconds)
+        out, timing = self._run_program(queue_fn, host, in_names, names, t0, compile_seconds)
         chunks = np.asarray(out[6], np.int64)
         return _result(
             out,
@@ -442,7 +442,7 @@ class MJXEvaluator:
             slots=int(slots),
         )
 
-    def _device_call(
+    def _run_program(
         self,
         fn: Callable,
         host: tuple,
@@ -486,7 +486,7 @@ class MJXEvaluator:
 
 
 def _result(out: tuple, b: int, timing: dict[str, Any], **counts: Any) -> EvalResult:
-    """The :class:`EvalResult` of a device call's first six outputs, cut to the B episodes."""
+    """The :class:`EvalResult` of a compiled rollout's first six outputs, cut to the B episodes."""
     ret, length, div, osum, osq, ocount = out[:6]
     return EvalResult(
         returns=np.asarray(ret[:b], np.float64),

@@ -1,6 +1,6 @@
 """How settings are declared: frozen groups of one concern each, bundled into a run's settings.
 
-A group is a frozen dataclass whose fields, declared with :func:`setting`, carry their help
+A group is a frozen dataclass whose fields, declared with :func:`setting`, hold their help
 text and choices (the command line's flags come from them) and are validated once in its
 ``__post_init__``. A :class:`Bundle` holds one group per concern and reads, is built, changed
 and written to ``config.json`` as one flat namespace of setting names.
